@@ -1,0 +1,143 @@
+"""The in-memory records every source yields, and the synthetic world emits.
+
+Time is integer nanoseconds since the Unix epoch. Lengths are metres, angles
+radians, images H×W×3 uint8 RGB. These types are the contract between readers
+(bags, MCAP, released folders), the synthetic writer, and frame assembly.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from enum import Enum
+from typing import Any, NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = [
+    "OUSTER_DTYPE",
+    "GnssFix",
+    "ImuReading",
+    "PointCloud",
+    "Sample",
+    "Stream",
+    "Twist",
+]
+
+
+class Stream(str, Enum):
+    """The logical sensor streams of the TOMD rig."""
+
+    LIDAR = "lidar"
+    LEFT = "left"
+    RIGHT = "right"
+    IMU = "imu"
+    GNSS = "gnss"
+    LUX = "lux"
+    CMD_VEL = "cmd_vel"
+
+    def __str__(self) -> str:
+        return self.value
+
+
+#: The ouster-ros ``PointCloud2`` point layout (point_step 48). Readers never rely
+#: on it: they build the dtype from each message's own ``fields``. The synthetic
+#: world writes exactly this layout.
+OUSTER_DTYPE = np.dtype(
+    {
+        "names": ["x", "y", "z", "intensity", "t", "reflectivity", "ring", "ambient", "range"],
+        "formats": ["<f4", "<f4", "<f4", "<f4", "<u4", "<u2", "<u2", "<u2", "<u4"],
+        "offsets": [0, 4, 8, 16, 20, 24, 26, 28, 32],
+        "itemsize": 48,
+    }
+)
+
+
+@dataclass(frozen=True)
+class PointCloud:
+    """One LiDAR sweep.
+
+    Attributes:
+        points: structured array of shape (height·width,) whose fields include
+            ``x``, ``y``, ``z`` (float32, metres, LiDAR frame) and, when the
+            source has it, ``intensity``. From a bag it is a zero-copy view of
+            the message buffer. No-return points are all-zero.
+        height: rows (beams) of an organised cloud, 1 if unorganised.
+        width: columns of an organised cloud, N if unorganised.
+    """
+
+    points: npt.NDArray[np.void]
+    height: int
+    width: int
+
+    @property
+    def fields(self) -> tuple[str, ...]:
+        names = self.points.dtype.names
+        return tuple(names) if names else ()
+
+    def xyz(self) -> npt.NDArray[np.float32]:
+        """(N, 3) float32 coordinates (a copy when the fields are not packed)."""
+        p = self.points
+        return np.stack([p["x"], p["y"], p["z"]], axis=-1).astype(np.float32, copy=False)
+
+    def intensity(self) -> npt.NDArray[np.float32]:
+        """(N,) float32 intensity, zeros when the source has none."""
+        if "intensity" in self.fields:
+            return self.points["intensity"].astype(np.float32, copy=False)
+        return np.zeros(len(self.points), np.float32)
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+
+class ImuReading(NamedTuple):
+    """``sensor_msgs/Imu`` content: orientation quaternion (x, y, z, w), rad/s, m/s²."""
+
+    orientation: tuple[float, float, float, float]
+    angular_velocity: tuple[float, float, float]
+    linear_acceleration: tuple[float, float, float]
+
+
+class GnssFix(NamedTuple):
+    """``sensor_msgs/NavSatFix`` content.
+
+    ``status`` follows NavSatStatus: -1 no fix, 0 fix, 1 SBAS, 2 GBAS (RTK).
+    ``covariance`` is the row-major 3×3 ENU position covariance in m².
+    """
+
+    latitude: float
+    longitude: float
+    altitude: float
+    status: int
+    covariance: tuple[float, ...]
+    covariance_type: int
+
+
+class Twist(NamedTuple):
+    """``geometry_msgs/Twist`` content: m/s and rad/s in the robot frame."""
+
+    linear: tuple[float, float, float]
+    angular: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One timestamped message of one stream, decoded on demand.
+
+    ``value()`` returns, by stream: LIDAR → :class:`PointCloud`; LEFT/RIGHT →
+    H×W×3 uint8 RGB array; IMU → :class:`ImuReading`; GNSS → :class:`GnssFix`;
+    LUX → float (lux); CMD_VEL → :class:`Twist`. Decoding is deferred so frame
+    assembly pays only for the images it keeps.
+
+    Raises (from ``value()``):
+        DecodeError: the payload is corrupt; the message names file and topic.
+    """
+
+    stream: Stream
+    timestamp_ns: int
+    topic: str
+    decode: Callable[[], Any]
+
+    def value(self) -> Any:
+        return self.decode()
