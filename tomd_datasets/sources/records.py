@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -26,7 +26,7 @@ __all__ = [
 ]
 
 
-class Stream(str, Enum):
+class Stream(StrEnum):
     """The logical sensor streams of the TOMD rig."""
 
     LIDAR = "lidar"
@@ -36,9 +36,6 @@ class Stream(str, Enum):
     GNSS = "gnss"
     LUX = "lux"
     CMD_VEL = "cmd_vel"
-
-    def __str__(self) -> str:
-        return self.value
 
 
 #: The ouster-ros ``PointCloud2`` point layout (point_step 48). Readers never rely

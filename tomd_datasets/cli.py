@@ -1,0 +1,352 @@
+"""The ``tomd`` command: one verb per job.
+
+Every verb explains itself with ``tomd VERB --help``. Errors the program expects
+(bad input, a damaged bag, a missing stream) print one line and exit with 2;
+anything else is a bug and keeps its traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from tomd_datasets.errors import ConfigError, TomdError
+
+__all__ = ["main"]
+
+EXIT_BAD_INPUT = 2
+
+_DESCRIPTION = """\
+Read, convert and benchmark TOMD, the Trail-based Off-road Multimodal Dataset
+(ROS1 bags, ROS2/MCAP and the public release's extracted folders).
+
+New here? `tomd demo` makes a small synthetic TOMD and runs the pipeline on it.
+"""
+
+
+def _size(text: str, what: str) -> tuple[int, int]:
+    try:
+        a, b = text.lower().split("x")
+        out = (int(a), int(b))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{what} must look like 320x180, got {text!r}") from None
+    if min(out) <= 0:
+        raise argparse.ArgumentTypeError(f"{what} must be positive, got {text!r}")
+    return out
+
+
+def _topic_map(args: argparse.Namespace) -> object:
+    from tomd_datasets.sources import Stream, default_topic_map, load_topic_map
+
+    tm = load_topic_map(args.topics) if args.topics else default_topic_map()
+    for item in args.topic or []:
+        name, sep, topic = item.partition("=")
+        if not sep or not topic:
+            raise ConfigError(f"--topic expects STREAM=TOPIC, got {item!r}")
+        try:
+            stream = Stream(name)
+        except ValueError:
+            raise ConfigError(
+                f"--topic: unknown stream {name!r}; streams are {', '.join(s.value for s in Stream)}"
+            ) from None
+        tm = tm.with_topic(stream, topic)
+    return tm
+
+
+def _add_topic_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--topics",
+        metavar="FILE",
+        help="topic/sensor map (TOML) replacing the shipped defaults for the streams it names; "
+        "see tomd_datasets/data/topics.toml",
+    )
+    p.add_argument(
+        "--topic",
+        action="append",
+        metavar="STREAM=TOPIC",
+        help="use TOPIC for STREAM (lidar, left, right, imu, gnss, lux, cmd_vel); repeatable",
+    )
+
+
+# -- synth ----------------------------------------------------------------------------
+
+
+def _synth_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "synth",
+        help="write a procedural mini-TOMD (bags and/or the released layout)",
+        description="Generate a synthetic trail world, deterministic from --seed, and record it "
+        "the way the TOMD rig does: Ouster-like LiDAR, ZED X stereo, IMU, RTK GNSS, lux meter "
+        "and teleop commands, plus palette traversability masks. The default is a small set "
+        "(3 sequences x 10 s, 320x180 images, 32x512 LiDAR) written in well under a minute; "
+        "--full-size gives the real sizes (9 x 5 min, 1920x1080, 128x2048).",
+    )
+    p.add_argument("out", type=Path, help="output folder (bags/, TOMD/, annotations/, synth.json)")
+    p.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
+    p.add_argument("--sequences", type=int, help="number of sequences (default 3)")
+    p.add_argument("--duration", type=float, help="seconds per sequence (default 10)")
+    p.add_argument(
+        "--image-size",
+        type=lambda s: _size(s, "--image-size"),
+        metavar="WxH",
+        help="camera resolution (default 320x180; full 1920x1080)",
+    )
+    p.add_argument(
+        "--lidar",
+        type=lambda s: _size(s, "--lidar"),
+        metavar="BEAMSxCOLUMNS",
+        help="LiDAR beams x columns (default 32x512; full 128x2048)",
+    )
+    p.add_argument("--full-size", action="store_true", help="9 sequences, 5 min, real sizes")
+    p.add_argument("--camera-hz", type=float, help="camera rate (default 10 Hz)")
+    p.add_argument("--imu-hz", type=float, help="IMU rate (default 400 Hz)")
+    p.add_argument(
+        "--annotate-every",
+        type=int,
+        help="write a mask for every Nth LiDAR frame (default 1; the real set annotates every 10th)",
+    )
+    p.add_argument(
+        "--format",
+        choices=["bag", "released", "both"],
+        default="both",
+        help="what to write: ROS1 bags, the released extracted layout, or both (default)",
+    )
+    p.add_argument("--compression", choices=["none", "lz4"], default="none", help="bag chunks")
+    p.add_argument(
+        "--image-encoding",
+        choices=["bgra8", "bgr8", "rgb8", "jpeg", "png"],
+        default="bgra8",
+        help="bag image encoding; jpeg/png write CompressedImage (default bgra8, as the ZED driver)",
+    )
+    p.add_argument(
+        "--lux-type",
+        choices=["float32", "illuminance", "custom"],
+        default="float32",
+        help="lux message type in bags: std_msgs/Float32, sensor_msgs/Illuminance or a "
+        "bag-defined vendor type (default float32)",
+    )
+    p.add_argument(
+        "--csv-style",
+        choices=["plain", "rostopic"],
+        default="plain",
+        help="released CSVs: named headers in seconds, or `rostopic echo -p` style in ns",
+    )
+    p.add_argument("--jobs", type=int, default=2, help="parallel worker processes (default 2)")
+    p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_synth)
+
+
+def _synth_config(args: argparse.Namespace) -> object:
+    from dataclasses import replace
+
+    from tomd_datasets.synth.world import SynthConfig
+
+    cfg = SynthConfig(seed=args.seed)
+    if args.full_size:
+        cfg = replace(
+            cfg,
+            sequences=9,
+            duration_s=300.0,
+            image_size=(1920, 1080),
+            lidar_beams=128,
+            lidar_columns=2048,
+        )
+    over: dict[str, object] = {}
+    if args.sequences is not None:
+        over["sequences"] = args.sequences
+    if args.duration is not None:
+        over["duration_s"] = args.duration
+    if args.image_size is not None:
+        over["image_size"] = args.image_size
+    if args.lidar is not None:
+        over["lidar_beams"], over["lidar_columns"] = args.lidar
+    if args.camera_hz is not None:
+        over["camera_hz"] = args.camera_hz
+    if args.imu_hz is not None:
+        over["imu_hz"] = args.imu_hz
+    if args.annotate_every is not None:
+        over["annotate_every"] = args.annotate_every
+    return replace(cfg, **over).validated()  # type: ignore[arg-type]
+
+
+def _cmd_synth(args: argparse.Namespace) -> int:
+    from tomd_datasets.synth.writers import SynthOptions, write_synth
+
+    cfg = _synth_config(args)
+    formats = ("bag", "released") if args.format == "both" else (args.format,)
+    opts = SynthOptions(
+        formats=formats,
+        compression=args.compression,
+        image_encoding=args.image_encoding,
+        lux_type=args.lux_type,
+        csv_style=args.csv_style,
+        jobs=args.jobs,
+        overwrite=args.overwrite,
+    )
+    summaries = write_synth(args.out, cfg, opts, progress=not args.quiet)
+    for s in summaries:
+        lv = ", ".join(f"{k} {v}" for k, v in s.lux_levels.items())
+        print(
+            f"{s.name}: {s.lidar_frames} LiDAR frames, {s.images} images, {s.masks} masks, "
+            f"lux {s.lux_min:.1f}..{s.lux_max:.1f} ({lv})"
+        )
+    print(f"wrote {args.out}")
+    return 0
+
+
+# -- inspect ----------------------------------------------------------------------------
+
+
+def _inspect_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "inspect",
+        help="summarise recordings: streams, rates, spans, lux bins",
+        description="For each sequence in SRC (bags, ROS2 folders, MCAP files, released "
+        "sequence folders, or folders holding them): per stream its topic, type, count, "
+        "rate and time span; the lux range and how the LiDAR frames would fall into the "
+        "low / medium / high illumination levels; topics the map does not use.",
+    )
+    p.add_argument("src", nargs="+", help="bags, MCAP files, ROS2 bag folders or released folders")
+    _add_topic_args(p)
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_inspect)
+
+
+def _cmd_inspect(args: argparse.Namespace) -> int:
+    from tomd_datasets.inspection import inspect_source
+    from tomd_datasets.sources import discover_sources
+
+    tm = _topic_map(args)
+    specs = discover_sources(args.src, tm)  # type: ignore[arg-type]
+    for spec in specs:
+        report = inspect_source(spec, tm, progress=not args.quiet)  # type: ignore[arg-type]
+        print(report.to_json() if args.json else report.render())
+    return 0
+
+
+# -- salvage ----------------------------------------------------------------------------
+
+
+def _salvage_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "salvage",
+        help="rebuild a readable bag from a truncated or unindexed one",
+        description="A recorder that crashed leaves a bag without an index (or cut off "
+        "mid-chunk), which no reader opens. This walks the file record by record, keeps "
+        "every complete message, writes a new indexed bag, and reports what was recovered "
+        "and what was lost.",
+    )
+    p.add_argument("bag", type=Path, help="the damaged ROS1 bag")
+    p.add_argument("out", type=Path, help="the bag to write")
+    p.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_salvage)
+
+
+def _cmd_salvage(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from tomd_datasets.sources.salvage import salvage_bag
+
+    size = args.bag.stat().st_size if args.bag.is_file() else 0
+    bar = tqdm(total=size, unit="B", unit_scale=True, desc="salvage", disable=args.quiet or None)
+
+    def tick(pos: int) -> None:
+        bar.update(pos - bar.n)
+
+    try:
+        report = salvage_bag(args.bag, args.out, overwrite=args.overwrite, progress=tick)
+    finally:
+        bar.close()
+    print(report.summary())
+    return 0
+
+
+# -- demo -------------------------------------------------------------------------------
+
+
+def _demo_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "demo",
+        help="the whole pipeline on a small synthetic TOMD (start here)",
+        description="Synthesise a small mini-TOMD (bags and released layout) into OUT and "
+        "inspect every sequence through both reader paths.",
+    )
+    p.add_argument(
+        "out", nargs="?", type=Path, default=Path("tomd-demo"), help="default ./tomd-demo"
+    )
+    p.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=_cmd_demo)
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from tomd_datasets.inspection import inspect_source
+    from tomd_datasets.sources import discover_sources
+    from tomd_datasets.synth.world import SynthConfig
+    from tomd_datasets.synth.writers import SynthOptions, write_synth
+
+    cfg = SynthConfig(seed=args.seed)
+    print(f"[1/2] synthesising {cfg.sequences} sequences into {args.out}")
+    write_synth(args.out, cfg, SynthOptions(overwrite=True), progress=not args.quiet)
+    print("[2/2] reading them back (bags, then the released layout)")
+    for sub in ("bags", "TOMD"):
+        for spec in discover_sources([args.out / sub]):
+            print(inspect_source(spec, progress=False).render())
+    print(f"done: the synthetic TOMD is in {args.out}")
+    return 0
+
+
+# -- entry point ------------------------------------------------------------------------
+
+_PARSERS: list[Callable[[argparse._SubParsersAction[argparse.ArgumentParser]], None]] = [
+    _demo_parser,
+    _synth_parser,
+    _inspect_parser,
+    _salvage_parser,
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from tomd_datasets import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="tomd",
+        description=_DESCRIPTION,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"tomd-datasets {__version__}")
+    sub = parser.add_subparsers(dest="verb", metavar="VERB")
+    for add in _PARSERS:
+        add(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``tomd``; returns the exit status (0 ok, 2 bad input, 130 interrupted)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return EXIT_BAD_INPUT
+    try:
+        return int(args.func(args))
+    except TomdError as err:
+        print(f"tomd {args.verb}: error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"tomd {args.verb}: interrupted", file=sys.stderr)
+        return 130
+    except OSError as err:
+        # disk full, permission denied, ...: the user's environment, not a bug
+        where = f" ({err.filename})" if getattr(err, "filename", None) else ""
+        print(f"tomd {args.verb}: error: {err.strerror or err}{where}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,127 @@
+"""What every source offers, and how paths on the command line become sources."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal, Protocol
+
+from tomd_datasets.errors import SourceError, SourceNotFoundError
+from tomd_datasets.sources.records import Sample, Stream
+from tomd_datasets.sources.topicmap import TopicInfo, TopicMap
+
+__all__ = ["Source", "SourceSpec", "discover_sources", "open_source"]
+
+_BAG_SUFFIXES = {".bag", ".mcap", ".db3"}
+
+
+class Source(Protocol):
+    """A recording opened for reading (a context manager; see BagSource, ReleasedSource)."""
+
+    name: str
+    topics: list[TopicInfo]
+    resolved: dict[Stream, TopicInfo]
+
+    def __enter__(self) -> Source: ...
+
+    def __exit__(self, *exc: object) -> None: ...
+
+    def time_span(self) -> tuple[int, int]: ...
+
+    def samples(
+        self,
+        streams: Sequence[Stream] | None = None,
+        *,
+        start_ns: int | None = None,
+        stop_ns: int | None = None,
+    ) -> Iterator[Sample]: ...
+
+
+@dataclass(frozen=True)
+class SourceSpec:
+    """One sequence to read: its kind, its path(s) and its name.
+
+    ``paths`` has several entries only for a ROS1 recording split into parts.
+    """
+
+    kind: Literal["bag", "released"]
+    paths: tuple[Path, ...]
+    name: str
+
+
+def _is_ros2_dir(p: Path) -> bool:
+    return p.is_dir() and (p / "metadata.yaml").is_file()
+
+
+def discover_sources(
+    paths: Sequence[str | Path], topic_map: TopicMap | None = None
+) -> list[SourceSpec]:
+    """Expand command-line paths into sequences.
+
+    A path may be a bag (``.bag``, ``.mcap``, ``.db3``), a ROS2 bag folder (with
+    ``metadata.yaml``), a released sequence folder, or a folder holding any of
+    these (searched one and two levels deep, e.g. ``TOMD/`` or ``OUT/bags``).
+
+    Raises:
+        SourceNotFoundError: a path does not exist or holds no recording.
+    """
+    out: list[SourceSpec] = []
+    for raw in paths:
+        p = Path(raw)
+        if not p.exists():
+            raise SourceNotFoundError(f"{p}: no such file or folder")
+        found = _classify(p, topic_map)
+        if not found:
+            for child in sorted(p.iterdir()) if p.is_dir() else []:
+                found += _classify(child, topic_map)
+                if child.is_dir() and not _classify(child, topic_map):
+                    for grand in sorted(child.iterdir()):
+                        found += _classify(grand, topic_map)
+        if not found:
+            raise SourceNotFoundError(
+                f"{p}: holds no bag (.bag, .mcap, ROS2 folder) and no released sequence folder "
+                "(with Images/ or Pointclouds/)"
+            )
+        out += found
+    names = [s.name for s in out]
+    dup = {n for n in names if names.count(n) > 1}
+    if dup:
+        raise SourceError(f"two sources share the sequence name {sorted(dup)[0]!r}; rename one")
+    return out
+
+
+def _classify(p: Path, topic_map: TopicMap | None) -> list[SourceSpec]:
+    from tomd_datasets.sources.released import is_released_sequence
+
+    if p.is_file() and p.suffix.lower() in _BAG_SUFFIXES:
+        return [SourceSpec("bag", (p,), p.stem)]
+    if _is_ros2_dir(p):
+        return [SourceSpec("bag", (p,), p.name)]
+    if is_released_sequence(p, topic_map):
+        return [SourceSpec("released", (p,), p.name)]
+    return []
+
+
+def open_source(
+    spec: SourceSpec | str | Path,
+    topic_map: TopicMap | None = None,
+    *,
+    streams: Sequence[Stream] | None = None,
+) -> Source:
+    """An unopened source for ``spec`` (use it in a ``with`` block).
+
+    Raises:
+        SourceNotFoundError: ``spec`` is a path that holds no single recording.
+    """
+    from tomd_datasets.sources.released import ReleasedSource
+    from tomd_datasets.sources.rosbag import BagSource
+
+    if not isinstance(spec, SourceSpec):
+        specs = discover_sources([spec], topic_map)
+        if len(specs) != 1:
+            raise SourceNotFoundError(f"{spec}: holds {len(specs)} sequences; name one of them")
+        spec = specs[0]
+    if spec.kind == "bag":
+        return BagSource(spec.paths, topic_map, streams=streams)
+    return ReleasedSource(spec.paths[0], topic_map, streams=streams)

@@ -1,0 +1,459 @@
+"""ROS1 bags, ROS2 bag folders and MCAP files, read through ``rosbags.AnyReader``.
+
+Streaming: messages are read chunk by chunk in time order and decoded only when
+a caller asks (``Sample.value()``), so memory stays flat however long the bag.
+Timestamps are the message header's stamp (the sensor's clock), falling back to
+the bag's record time where a type has no header or the stamp is zero.
+
+Decoding, by message type (dispatch is on the connection's type, never on size):
+
+- ``PointCloud2``: a zero-copy structured view of ``data`` whose dtype is built
+  from the message's own ``fields``, ``point_step`` and endianness;
+- ``Image`` (bgra8, bgr8, rgba8, rgb8, mono8, mono16) and ``CompressedImage``
+  (JPEG/PNG) → H×W×3 uint8 RGB;
+- ``NavSatFix``, ``Imu``, ``Twist`` / ``TwistStamped``;
+- lux: ``Float32`` / ``Float64`` / ``Illuminance`` / any bag-defined type with a
+  numeric field (preferring a field named lux, illuminance, value or data).
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.interfaces import Connection, Nodetype
+from rosbags.rosbag1 import ReaderError as Reader1Error
+from rosbags.rosbag2 import ReaderError as Reader2Error
+
+from tomd_datasets.errors import (
+    BagDamagedError,
+    DecodeError,
+    SourceError,
+    SourceNotFoundError,
+    StreamError,
+)
+from tomd_datasets.sources.records import (
+    GnssFix,
+    ImuReading,
+    PointCloud,
+    Sample,
+    Stream,
+    Twist,
+)
+from tomd_datasets.sources.topicmap import TopicInfo, TopicMap, default_topic_map
+
+__all__ = ["MAX_MESSAGE_BYTES", "BagSource", "cloud_dtype", "decode_image_msg"]
+
+#: Largest message accepted (a raw 1920×1200 bgra8 image is 9.2 MB, a 128×2048
+#: cloud 12.6 MB). Larger ones are refused rather than decoded.
+MAX_MESSAGE_BYTES = 256 << 20
+
+_PF_TYPES: dict[int, str] = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
+_NUMERIC = {
+    "float32",
+    "float64",
+    "int8",
+    "uint8",
+    "int16",
+    "uint16",
+    "int32",
+    "uint32",
+    "int64",
+    "uint64",
+}
+_LUX_FIELD_PREFERENCE = ("lux", "illuminance", "value", "data")
+_BAG_ERRORS = (AnyReaderError, Reader1Error, Reader2Error)
+
+
+def cloud_dtype(fields: Sequence[Any], point_step: int, is_bigendian: bool) -> np.dtype[Any]:
+    """The numpy dtype of one point, from a PointCloud2's ``fields``.
+
+    Raises:
+        DecodeError: unknown datatype, a field past ``point_step``, or no x/y/z.
+    """
+    names: list[str] = []
+    formats: list[Any] = []
+    offsets: list[int] = []
+    order = ">" if is_bigendian else "<"
+    for f in fields:
+        code = _PF_TYPES.get(int(f.datatype))
+        if code is None:
+            raise DecodeError(f"PointCloud2 field {f.name!r} has unknown datatype {f.datatype}")
+        count = int(f.count) if int(f.count) > 0 else 1
+        base = np.dtype(order + code)
+        if int(f.offset) + base.itemsize * count > point_step:
+            raise DecodeError(
+                f"PointCloud2 field {f.name!r} (offset {f.offset}) runs past "
+                f"point_step {point_step}"
+            )
+        if f.name in names:
+            continue
+        names.append(str(f.name))
+        formats.append(base if count == 1 else (base, count))
+        offsets.append(int(f.offset))
+    missing = [n for n in ("x", "y", "z") if n not in names]
+    if missing:
+        raise DecodeError(f"PointCloud2 has no {'/'.join(missing)} field (fields: {names})")
+    return np.dtype(
+        {"names": names, "formats": formats, "offsets": offsets, "itemsize": point_step}
+    )
+
+
+def _decode_cloud(msg: Any) -> PointCloud:
+    h, w, step, row_step = int(msg.height), int(msg.width), int(msg.point_step), int(msg.row_step)
+    dtype = cloud_dtype(msg.fields, step, bool(msg.is_bigendian))
+    data = np.asarray(msg.data, dtype=np.uint8)
+    if row_step < w * step:
+        raise DecodeError(f"PointCloud2 row_step {row_step} < width {w} × point_step {step}")
+    if data.size < h * row_step:
+        raise DecodeError(
+            f"PointCloud2 data has {data.size} bytes, header says {h}×{row_step}={h * row_step}"
+        )
+    if row_step == w * step:
+        points = np.frombuffer(data, dtype=dtype, count=h * w)
+    else:  # padded rows: gather the used part of every row
+        rows = data[: h * row_step].reshape(h, row_step)[:, : w * step]
+        points = np.frombuffer(np.ascontiguousarray(rows), dtype=dtype)
+    return PointCloud(points=points, height=h, width=w)
+
+
+_CHANNELS = {"bgra8": 4, "rgba8": 4, "bgr8": 3, "rgb8": 3, "mono8": 1, "8uc1": 1, "mono16": 1}
+
+
+def decode_image_msg(msg: Any) -> npt.NDArray[np.uint8]:
+    """``sensor_msgs/Image`` → H×W×3 uint8 RGB (a copy).
+
+    Raises:
+        DecodeError: unsupported encoding or a data size that disagrees with the header.
+    """
+    enc = str(msg.encoding).lower()
+    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    ch = _CHANNELS.get(enc)
+    if ch is None:
+        raise DecodeError(f"unsupported image encoding {msg.encoding!r}")
+    bpp = 2 if enc == "mono16" else 1
+    data = np.asarray(msg.data, dtype=np.uint8)
+    if h <= 0 or w <= 0 or step < w * ch * bpp or data.size < h * step:
+        raise DecodeError(
+            f"image {w}x{h} {enc} with step {step} does not fit {data.size} bytes of data"
+        )
+    rows = data[: h * step].reshape(h, step)[:, : w * ch * bpp]
+    if enc == "mono16":
+        big = bool(msg.is_bigendian)
+        px = rows.view(">u2" if big else "<u2").reshape(h, w)
+        gray = (px >> 8).astype(np.uint8)
+        return np.repeat(gray[:, :, None], 3, axis=2)
+    img = rows.reshape(h, w, ch)
+    if ch == 1:
+        return np.repeat(img, 3, axis=2)
+    code = {
+        "bgra8": cv2.COLOR_BGRA2RGB,
+        "rgba8": cv2.COLOR_RGBA2RGB,
+        "bgr8": cv2.COLOR_BGR2RGB,
+    }.get(enc)
+    if code is None:  # rgb8
+        return np.ascontiguousarray(img)
+    return np.asarray(cv2.cvtColor(np.ascontiguousarray(img), code), dtype=np.uint8)
+
+
+def _decode_compressed(msg: Any) -> npt.NDArray[np.uint8]:
+    buf = np.asarray(msg.data, dtype=np.uint8)
+    img = cv2.imdecode(buf, cv2.IMREAD_COLOR) if buf.size else None
+    if img is None:
+        raise DecodeError(f"compressed image ({msg.format!r}, {buf.size} bytes) does not decode")
+    return np.asarray(cv2.cvtColor(img, cv2.COLOR_BGR2RGB), dtype=np.uint8)
+
+
+def _vec3(v: Any) -> tuple[float, float, float]:
+    return (float(v.x), float(v.y), float(v.z))
+
+
+def _decode_imu(msg: Any) -> ImuReading:
+    q = msg.orientation
+    return ImuReading(
+        (float(q.x), float(q.y), float(q.z), float(q.w)),
+        _vec3(msg.angular_velocity),
+        _vec3(msg.linear_acceleration),
+    )
+
+
+def _decode_fix(msg: Any) -> GnssFix:
+    return GnssFix(
+        float(msg.latitude),
+        float(msg.longitude),
+        float(msg.altitude),
+        int(msg.status.status),
+        tuple(float(x) for x in np.asarray(msg.position_covariance).ravel()),
+        int(msg.position_covariance_type),
+    )
+
+
+def _decode_twist(msg: Any) -> Twist:
+    tw = msg.twist if hasattr(msg, "twist") else msg
+    return Twist(_vec3(tw.linear), _vec3(tw.angular))
+
+
+class BagSource:
+    """One recording: a ROS1 bag (or several split parts), a ROS2 bag folder, or an MCAP file.
+
+    Use as a context manager::
+
+        with BagSource([Path("seq1.bag")]) as src:
+            for sample in src.samples():
+                ...
+
+    Raises (on enter):
+        SourceNotFoundError: a path does not exist.
+        BagDamagedError: the bag is truncated or unindexed (``tomd salvage`` rebuilds it).
+        SourceError: the file is not a bag rosbags can read.
+        StreamError: a required stream is missing, ambiguous, or mistyped.
+    """
+
+    def __init__(
+        self,
+        paths: Sequence[str | Path],
+        topic_map: TopicMap | None = None,
+        *,
+        streams: Sequence[Stream] | None = None,
+    ) -> None:
+        self.paths = [Path(p) for p in paths]
+        if not self.paths:
+            raise SourceError("no bag paths given")
+        self.name = str(self.paths[0]) if len(self.paths) == 1 else f"{self.paths[0]} (+parts)"
+        self.topic_map = topic_map or default_topic_map()
+        self._wanted = list(streams) if streams is not None else None
+        self._reader: AnyReader | None = None
+        self.topics: list[TopicInfo] = []
+        self.resolved: dict[Stream, TopicInfo] = {}
+        self._decoders: dict[str, Callable[[bytes], Any]] = {}
+        self._stamp_kind: dict[str, str] = {}
+
+    # -- lifecycle ---------------------------------------------------------------
+    def __enter__(self) -> BagSource:
+        self.open()
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def open(self) -> None:
+        for p in self.paths:
+            if not p.exists():
+                raise SourceNotFoundError(f"{p}: no such bag")
+        try:
+            reader = AnyReader(self.paths)
+            reader.open()
+        except FileNotFoundError as err:
+            raise SourceNotFoundError(f"{self.name}: {err}") from err
+        except _BAG_ERRORS as err:
+            raise _wrap_bag_error(self.name, err) from err
+        except (struct.error, ValueError, KeyError, UnicodeDecodeError) as err:
+            raise BagDamagedError(
+                f"{self.name}: bag header or index is corrupt ({err}); try `tomd salvage`"
+            ) from err
+        self._reader = reader
+        try:
+            counts: dict[str, int] = {}
+            types: dict[str, str] = {}
+            for c in reader.connections:
+                counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
+                types.setdefault(c.topic, c.msgtype)
+            self.topics = [TopicInfo(t, types[t], counts[t]) for t in sorted(types)]
+            self.resolved = self.topic_map.resolve(
+                self.topics,
+                source=self.name,
+                custom_numeric=lambda mt: self._numeric_field(mt) is not None,
+                streams=self._wanted,
+            )
+            for stream, info in self.resolved.items():
+                self._decoders[info.topic] = self._make_decoder(stream, info)
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        if self._reader is not None:
+            reader, self._reader = self._reader, None
+            reader.close()
+
+    @property
+    def reader(self) -> AnyReader:
+        if self._reader is None:
+            raise SourceError(f"{self.name}: source is not open")
+        return self._reader
+
+    # -- type helpers ------------------------------------------------------------
+    def _fields(self, msgtype: str) -> list[tuple[str, Any]]:
+        try:
+            return list(self.reader.typestore.fielddefs[msgtype][1])
+        except KeyError:
+            return []
+
+    def _numeric_field(self, msgtype: str) -> str | None:
+        numeric = [
+            name
+            for name, (node, detail) in self._fields(msgtype)
+            if node == Nodetype.BASE and detail[0] in _NUMERIC
+        ]
+        for pref in _LUX_FIELD_PREFERENCE:
+            for name in numeric:
+                if name.lower() == pref:
+                    return name
+        return numeric[0] if numeric else None
+
+    def _has_header(self, msgtype: str) -> bool:
+        fields = self._fields(msgtype)
+        return bool(fields) and fields[0][1] == (Nodetype.NAME, "std_msgs/msg/Header")
+
+    def _make_decoder(self, stream: Stream, info: TopicInfo) -> Callable[[bytes], Any]:
+        mt = info.msgtype
+        deser = self.reader.deserialize
+
+        def msg(raw: bytes) -> Any:
+            return deser(raw, mt)
+
+        if stream is Stream.LIDAR:
+            return lambda raw: _decode_cloud(msg(raw))
+        if stream in (Stream.LEFT, Stream.RIGHT):
+            if mt.endswith("/CompressedImage"):
+                return lambda raw: _decode_compressed(msg(raw))
+            return lambda raw: decode_image_msg(msg(raw))
+        if stream is Stream.IMU:
+            return lambda raw: _decode_imu(msg(raw))
+        if stream is Stream.GNSS:
+            return lambda raw: _decode_fix(msg(raw))
+        if stream is Stream.CMD_VEL:
+            return lambda raw: _decode_twist(msg(raw))
+        if mt.endswith("/Illuminance"):
+            return lambda raw: float(msg(raw).illuminance)
+        field = self._numeric_field(mt)
+        if field is None:
+            raise StreamError(f"{self.name}: lux topic {info.topic} ({mt}) has no numeric field")
+        return lambda raw: float(getattr(msg(raw), field))
+
+    def _stamp(self, raw: bytes, msgtype: str, bag_time: int) -> int:
+        kind = self._stamp_kind.get(msgtype)
+        if kind is None:
+            kind = "header" if self._has_header(msgtype) else "bag"
+            self._stamp_kind[msgtype] = kind
+        if kind == "bag" or len(raw) < 12:
+            return bag_time
+        if self.reader.is2:  # CDR: 4-byte encapsulation, then int32 sec, uint32 nanosec
+            little = raw[1] == 1
+            sec, nsec = struct.unpack_from("<iI" if little else ">iI", raw, 4)
+        else:  # ROS1: uint32 seq, uint32 secs, uint32 nsecs
+            sec, nsec = struct.unpack_from("<II", raw, 4)
+        if sec == 0 and nsec == 0:
+            return bag_time
+        return int(sec) * 1_000_000_000 + int(nsec)
+
+    # -- reading -----------------------------------------------------------------
+    def time_span(self) -> tuple[int, int]:
+        """(first, last) bag record time in ns, over all topics."""
+        r = self.reader
+        return int(r.start_time), int(r.end_time)
+
+    def samples(
+        self,
+        streams: Sequence[Stream] | None = None,
+        *,
+        start_ns: int | None = None,
+        stop_ns: int | None = None,
+    ) -> Iterator[Sample]:
+        """Yield the resolved streams' messages in bag-time order.
+
+        ``start_ns`` / ``stop_ns`` select by bag record time ([start, stop)).
+
+        Raises:
+            BagDamagedError: the bag turns out to be damaged while reading.
+        """
+        wanted = set(streams) if streams is not None else set(self.resolved)
+        topic_stream = {i.topic: s for s, i in self.resolved.items() if s in wanted}
+        conns: list[Connection] = [c for c in self.reader.connections if c.topic in topic_stream]
+        if not conns:
+            return
+        it = self.reader.messages(connections=conns, start=start_ns, stop=stop_ns)
+        while True:
+            try:
+                conn, bag_time, raw = next(it)
+            except StopIteration:
+                return
+            except _BAG_ERRORS as err:
+                raise _wrap_bag_error(self.name, err) from err
+            except (struct.error, ValueError, KeyError, EOFError, OSError) as err:
+                raise BagDamagedError(
+                    f"{self.name}: bag data is corrupt ({type(err).__name__}: {err}); "
+                    "try `tomd salvage`"
+                ) from err
+            stream = topic_stream[conn.topic]
+            if len(raw) > MAX_MESSAGE_BYTES:
+                yield Sample(
+                    stream,
+                    int(bag_time),
+                    conn.topic,
+                    _refuse(self.name, conn.topic, len(raw)),
+                )
+                continue
+            stamp = self._stamp(raw, conn.msgtype, int(bag_time))
+            yield Sample(
+                stream,
+                stamp,
+                conn.topic,
+                _lazy(self._decoders[conn.topic], raw, self.name, conn.topic, stamp),
+            )
+
+
+def _refuse(name: str, topic: str, size: int) -> Callable[[], Any]:
+    def fail() -> Any:
+        raise DecodeError(
+            f"{name}: message on {topic} is {size} bytes, over the {MAX_MESSAGE_BYTES} byte limit"
+        )
+
+    return fail
+
+
+def _lazy(
+    fn: Callable[[bytes], Any], raw: bytes, name: str, topic: str, stamp: int
+) -> Callable[[], Any]:
+    def decode() -> Any:
+        try:
+            return fn(raw)
+        except DecodeError as err:
+            raise DecodeError(f"{name}: {topic} at {stamp} ns: {err}") from err
+        except (AnyReaderError, ValueError, IndexError, struct.error, AttributeError) as err:
+            raise DecodeError(
+                f"{name}: {topic} at {stamp} ns: payload does not decode "
+                f"({type(err).__name__}: {err})"
+            ) from err
+
+    return decode
+
+
+def _wrap_bag_error(name: str, err: BaseException) -> SourceError:
+    text = " ".join(str(a) for a in err.args) or type(err).__name__
+    low = text.lower()
+    if "not indexed" in low:
+        return BagDamagedError(
+            f"{name}: bag is not indexed (the recorder was not closed cleanly); "
+            f"rebuild it with `tomd salvage {name} FIXED.bag`"
+        )
+    if "damaged" in low or "could not read" in low or "unexpected" in low or "truncat" in low:
+        return BagDamagedError(
+            f"{name}: bag index looks damaged or the file is truncated ({text}); "
+            f"rebuild it with `tomd salvage {name} FIXED.bag`"
+        )
+    if "magic" in low or "unrecognized storage" in low or "empty" in low:
+        return SourceError(f"{name}: not a ROS bag or MCAP file ({text})")
+    return BagDamagedError(f"{name}: cannot read bag ({text}); try `tomd salvage`")

@@ -1,0 +1,281 @@
+"""Rebuild a readable ROS1 bag from a truncated or unindexed one.
+
+A recorder that crashes (power loss on the robot, a full disk, SIGKILL) leaves a
+bag whose header says ``index_pos = 0`` or whose index is cut off; rosbags
+refuses both and has no reindex. This module walks the file's records in order
+(ROS bag format 2.0: ``header_len, header, data_len, data``), keeps every
+complete message record, inside chunks (uncompressed, lz4 or bz2, decompressing
+as far as a cut-off chunk allows) and outside them, and writes them into a new,
+indexed bag. It streams: one chunk in memory at a time.
+
+What cannot be recovered is counted, never dropped silently: the partial record
+at the cut, messages whose connection record was lost, undecodable chunks, and
+the bytes past the last complete record.
+"""
+
+from __future__ import annotations
+
+import bz2
+import os
+import struct
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import BinaryIO
+
+from tomd_datasets.errors import BagDamagedError, ConfigError, SourceError, SourceNotFoundError
+from tomd_datasets.sources.topicmap import normalize_msgtype
+
+__all__ = ["SalvageReport", "salvage_bag"]
+
+_MAGIC = b"#ROSBAG V2.0\n"
+_OP_MSG, _OP_BAGHDR, _OP_IDX, _OP_CHUNK, _OP_CHUNKINFO, _OP_CONN = 2, 3, 4, 5, 6, 7
+_MAX_HEADER = 1 << 20  # a record header is a few hundred bytes (a connection's is ~10 kB)
+_MAX_DATA = 1 << 30  # no chunk or message of a real bag is a GiB
+
+
+@dataclass
+class SalvageReport:
+    """What ``salvage_bag`` kept and lost.
+
+    Attributes:
+        source: the damaged bag.
+        output: the rebuilt bag.
+        was_indexed: the source's header pointed at an index.
+        recovered: messages written, per topic.
+        lost_messages: message records that were cut off or whose connection is unknown.
+        lost_chunks: chunks that could not be decompressed at all.
+        lost_bytes: bytes after the last complete record (the cut-off tail).
+        size: the source's size in bytes.
+    """
+
+    source: str
+    output: str
+    was_indexed: bool = False
+    recovered: dict[str, int] = field(default_factory=dict)
+    lost_messages: int = 0
+    lost_chunks: int = 0
+    lost_bytes: int = 0
+    size: int = 0
+
+    @property
+    def recovered_total(self) -> int:
+        return sum(self.recovered.values())
+
+    def summary(self) -> str:
+        topics = ", ".join(f"{t}: {n}" for t, n in sorted(self.recovered.items()))
+        return (
+            f"{self.source}: recovered {self.recovered_total} messages ({topics or 'none'}); "
+            f"lost {self.lost_messages} partial or orphaned messages, {self.lost_chunks} "
+            f"unreadable chunks, {self.lost_bytes} trailing bytes; wrote {self.output}"
+        )
+
+
+class _Cut(Exception):
+    """The data ended inside a record."""
+
+
+def _fields(buf: bytes, where: str) -> dict[str, bytes]:
+    out: dict[str, bytes] = {}
+    pos = 0
+    while pos < len(buf):
+        if pos + 4 > len(buf):
+            raise BagDamagedError(f"{where}: record header field is cut")
+        (n,) = struct.unpack_from("<I", buf, pos)
+        pos += 4
+        if n > len(buf) - pos:
+            raise BagDamagedError(f"{where}: record header field of {n} bytes overruns header")
+        item = buf[pos : pos + n]
+        pos += n
+        key, sep, value = item.partition(b"=")
+        if not sep:
+            raise BagDamagedError(f"{where}: record header field without '='")
+        out[key.decode("latin-1")] = value
+    return out
+
+
+def _records(data: bytes, where: str) -> Iterator[tuple[dict[str, bytes], bytes]]:
+    """Records of an in-memory buffer (a chunk); raises _Cut at a partial record."""
+    pos = 0
+    n = len(data)
+    while pos < n:
+        if pos + 4 > n:
+            raise _Cut
+        (hlen,) = struct.unpack_from("<I", data, pos)
+        if hlen > _MAX_HEADER:
+            raise BagDamagedError(f"{where}: absurd record header length {hlen}")
+        if pos + 4 + hlen + 4 > n:
+            raise _Cut
+        hdr = _fields(data[pos + 4 : pos + 4 + hlen], where)
+        (dlen,) = struct.unpack_from("<I", data, pos + 4 + hlen)
+        start = pos + 8 + hlen
+        if dlen > _MAX_DATA or start + dlen > n:
+            raise _Cut
+        yield hdr, data[start : start + dlen]
+        pos = start + dlen
+
+
+def _read_exact(f: BinaryIO, n: int) -> bytes:
+    b = f.read(n)
+    if len(b) < n:
+        raise _Cut
+    return b
+
+
+def _decompress_partial(kind: str, data: bytes, where: str) -> tuple[bytes, bool]:
+    """(decompressed bytes, complete?) — as much as the data allows."""
+    if kind == "none":
+        return data, True
+    if kind == "lz4":
+        import lz4.frame
+
+        d = lz4.frame.LZ4FrameDecompressor()
+        try:
+            out = d.decompress(data)
+        except RuntimeError:
+            return b"", False
+        return out, bool(d.eof)
+    if kind == "bz2":
+        bd = bz2.BZ2Decompressor()
+        try:
+            out = bd.decompress(data)
+        except OSError:
+            return b"", False
+        return out, bool(bd.eof)
+    raise BagDamagedError(f"{where}: unknown chunk compression {kind!r}")
+
+
+def _time(value: bytes) -> int:
+    sec, nsec = struct.unpack("<II", value)
+    return int(sec) * 1_000_000_000 + int(nsec)
+
+
+def salvage_bag(
+    src: str | Path,
+    dst: str | Path,
+    *,
+    overwrite: bool = False,
+    progress: Callable[[int], None] | None = None,
+) -> SalvageReport:
+    """Copy every complete message of ``src`` into a new indexed bag at ``dst``.
+
+    Args:
+        src: a ROS1 bag, typically truncated or unindexed (a healthy bag works too).
+        dst: the bag to write; refused if it exists unless ``overwrite``.
+        progress: called with the source byte offset reached, for a progress bar.
+
+    Raises:
+        SourceNotFoundError: ``src`` does not exist.
+        SourceError: ``src`` is not a ROS1 bag (bad magic).
+        ConfigError: ``dst`` exists and ``overwrite`` is off, or equals ``src``.
+    """
+    from rosbags.rosbag1 import Writer
+
+    src, dst = Path(src), Path(dst)
+    if not src.is_file():
+        raise SourceNotFoundError(f"{src}: no such bag")
+    if dst.exists() and not overwrite:
+        raise ConfigError(f"{dst} already exists; pass --overwrite to replace it")
+    if dst.resolve() == src.resolve():
+        raise ConfigError(f"{dst}: output must differ from the damaged input")
+    report = SalvageReport(str(src), str(dst), size=src.stat().st_size)
+    partial = dst.with_name(dst.name + ".partial")
+    partial.unlink(missing_ok=True)
+    writer = Writer(partial)
+    writer.open()
+    conns: dict[int, dict[str, bytes]] = {}
+    out_conns: dict[int, object] = {}
+    ok = False
+
+    def on_connection(hdr: dict[str, bytes], data: bytes) -> None:
+        cid = struct.unpack("<I", hdr["conn"])[0]
+        if cid in conns:
+            return
+        info = _fields(data, str(src))
+        info.setdefault("topic", hdr.get("topic", b""))
+        conns[cid] = info
+
+    def on_message(hdr: dict[str, bytes], data: bytes) -> None:
+        cid = struct.unpack("<I", hdr["conn"])[0]
+        info = conns.get(cid)
+        if info is None:
+            report.lost_messages += 1
+            return
+        conn = out_conns.get(cid)
+        if conn is None:
+            latching = info.get("latching")
+            conn = writer.add_connection(
+                info["topic"].decode(),
+                normalize_msgtype(info["type"].decode()),
+                msgdef=info.get("message_definition", b"").decode(),
+                md5sum=info["md5sum"].decode(),
+                callerid=info["callerid"].decode() if "callerid" in info else None,
+                latching=int(latching.decode() or 0) if latching is not None else None,
+            )
+            out_conns[cid] = conn
+        writer.write(conn, _time(hdr["time"]), data)  # type: ignore[arg-type]
+        topic = info["topic"].decode()
+        report.recovered[topic] = report.recovered.get(topic, 0) + 1
+
+    def dispatch(hdr: dict[str, bytes], data: bytes) -> None:
+        op = hdr.get("op", b"\xff")[0]
+        if op == _OP_CONN:
+            on_connection(hdr, data)
+        elif op == _OP_MSG:
+            on_message(hdr, data)
+
+    try:
+        with src.open("rb") as f:
+            if f.read(len(_MAGIC)) != _MAGIC:
+                raise SourceError(f"{src}: not a ROS1 bag (format 2.0 magic missing)")
+            pos = len(_MAGIC)
+            while True:
+                if progress is not None:
+                    progress(pos)
+                try:
+                    raw = f.read(4)
+                    if not raw:
+                        break
+                    if len(raw) < 4:
+                        raise _Cut
+                    (hlen,) = struct.unpack("<I", raw)
+                    if hlen > _MAX_HEADER:
+                        break  # garbage: everything from here is counted as lost
+                    hdr = _fields(_read_exact(f, hlen), str(src))
+                    (dlen,) = struct.unpack("<I", _read_exact(f, 4))
+                    op = hdr.get("op", b"\xff")[0]
+                    if op == _OP_BAGHDR:
+                        report.was_indexed = struct.unpack("<Q", hdr["index_pos"])[0] != 0
+                        _read_exact(f, dlen)
+                    elif op == _OP_CHUNK:
+                        data = f.read(min(dlen, _MAX_DATA))
+                        cut = len(data) < dlen
+                        kind = hdr.get("compression", b"none").decode()
+                        plain, complete = _decompress_partial(kind, data, str(src))
+                        if not plain and not complete:
+                            report.lost_chunks += 1
+                        try:
+                            for rh, rd in _records(plain, str(src)):
+                                dispatch(rh, rd)
+                        except _Cut:
+                            report.lost_messages += 1
+                        if cut:
+                            raise _Cut
+                    elif dlen > _MAX_DATA:
+                        break
+                    else:
+                        dispatch(hdr, _read_exact(f, dlen))
+                    pos = f.tell()
+                except _Cut:
+                    break
+                except BagDamagedError:
+                    break
+            report.lost_bytes = report.size - pos
+        writer.close()
+        ok = True
+    finally:
+        if not ok:
+            writer.abort()
+            partial.unlink(missing_ok=True)
+    os.replace(partial, dst)
+    return report
