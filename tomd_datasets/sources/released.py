@@ -89,7 +89,7 @@ def parse_timestamp(text: str) -> int:
     m = _DEC.match(s)
     if m:
         frac = m.group(2)
-        return int(m.group(1)) * 1_000_000_000 + int(frac) * 10 ** (9 - len(frac))
+        return int(m.group(1)) * 1_000_000_000 + int(frac.ljust(9, "0"))
     try:
         f = float(s)
     except ValueError:

@@ -171,7 +171,7 @@ def test_cloud_npy_shapes(tmp_path, shape):
 def test_cloud_npy_refuses_pickles(tmp_path):
     p = tmp_path / "c.npy"
     np.save(p, np.array([{"x": 1}], dtype=object), allow_pickle=True)
-    with pytest.raises(DecodeError, match="not a readable .npy"):
+    with pytest.raises(DecodeError, match=r"not a readable \.npy"):
         load_cloud_npy(p)
 
 
