@@ -19,6 +19,7 @@ Decoding, by message type (dispatch is on the connection's type, never on size):
 from __future__ import annotations
 
 import struct
+import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from types import TracebackType
@@ -31,6 +32,7 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.interfaces import Connection, Nodetype
 from rosbags.rosbag1 import ReaderError as Reader1Error
 from rosbags.rosbag2 import ReaderError as Reader2Error
+from rosbags.serde import SerdeError
 
 from tomd_datasets.errors import (
     BagDamagedError,
@@ -49,7 +51,7 @@ from tomd_datasets.sources.records import (
 )
 from tomd_datasets.sources.topicmap import TopicInfo, TopicMap, default_topic_map
 
-__all__ = ["MAX_MESSAGE_BYTES", "BagSource", "cloud_dtype", "decode_image_msg"]
+__all__ = ["MAX_MESSAGE_BYTES", "BagSource", "cloud_dtype", "decode_image_msg", "is_ros1_bag"]
 
 #: Largest message accepted (a raw 1920×1200 bgra8 image is 9.2 MB, a 128×2048
 #: cloud 12.6 MB). Larger ones are refused rather than decoded.
@@ -234,6 +236,7 @@ class BagSource:
         self.resolved: dict[Stream, TopicInfo] = {}
         self._decoders: dict[str, Callable[[bytes], Any]] = {}
         self._stamp_kind: dict[str, str] = {}
+        self._tmpdir: tempfile.TemporaryDirectory[str] | None = None
 
     # -- lifecycle ---------------------------------------------------------------
     def __enter__(self) -> BagSource:
@@ -253,7 +256,7 @@ class BagSource:
             if not p.exists():
                 raise SourceNotFoundError(f"{p}: no such bag")
         try:
-            reader = AnyReader(self.paths)
+            reader = AnyReader(self._reader_paths())
             reader.open()
         except FileNotFoundError as err:
             raise SourceNotFoundError(f"{self.name}: {err}") from err
@@ -287,6 +290,28 @@ class BagSource:
         if self._reader is not None:
             reader, self._reader = self._reader, None
             reader.close()
+        if self._tmpdir is not None:
+            self._tmpdir.cleanup()
+            self._tmpdir = None
+
+    def _reader_paths(self) -> list[Path]:
+        """The paths to hand to AnyReader, which tells ROS1 from ROS2 by the ``.bag`` suffix.
+
+        A ROS1 bag under another name (``x.bag.active``, left by a recorder that
+        died, or ``x.partial``) is recognised by its magic bytes and handed over
+        through a ``.bag`` symlink in a private temporary folder.
+        """
+        out: list[Path] = []
+        for p in self.paths:
+            if p.is_file() and p.suffix != ".bag" and is_ros1_bag(p):
+                if self._tmpdir is None:
+                    self._tmpdir = tempfile.TemporaryDirectory(prefix="tomd-bag-")
+                link = Path(self._tmpdir.name) / f"{len(out)}_{p.name}.bag"
+                link.symlink_to(p.resolve())
+                out.append(link)
+            else:
+                out.append(p)
+        return out
 
     @property
     def reader(self) -> AnyReader:
@@ -319,7 +344,10 @@ class BagSource:
 
     def _make_decoder(self, stream: Stream, info: TopicInfo) -> Callable[[bytes], Any]:
         mt = info.msgtype
-        deser = self.reader.deserialize
+        # bind the typestore itself: the reader swaps in an empty one on close, and
+        # a sample taken from an open source must still decode afterwards
+        ts = self.reader.typestore
+        deser = ts.deserialize_cdr if self.reader.is2 else ts.deserialize_ros1
 
         def msg(raw: bytes) -> Any:
             return deser(raw, mt)
@@ -415,6 +443,15 @@ class BagSource:
             )
 
 
+def is_ros1_bag(path: Path) -> bool:
+    """True when ``path`` starts with the ROS1 bag 2.0 magic line."""
+    try:
+        with path.open("rb") as f:
+            return f.read(13) == b"#ROSBAG V2.0\n"
+    except OSError:
+        return False
+
+
 def _refuse(name: str, topic: str, size: int) -> Callable[[], Any]:
     def fail() -> Any:
         raise DecodeError(
@@ -432,7 +469,14 @@ def _lazy(
             return fn(raw)
         except DecodeError as err:
             raise DecodeError(f"{name}: {topic} at {stamp} ns: {err}") from err
-        except (AnyReaderError, ValueError, IndexError, struct.error, AttributeError) as err:
+        except (
+            AnyReaderError,
+            SerdeError,
+            ValueError,
+            IndexError,
+            struct.error,
+            AttributeError,
+        ) as err:
             raise DecodeError(
                 f"{name}: {topic} at {stamp} ns: payload does not decode "
                 f"({type(err).__name__}: {err})"

@@ -1,0 +1,68 @@
+"""Builders for test inputs: clouds, images and event lists, and bags written from them."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from tomd_datasets.sources import OUSTER_DTYPE, GnssFix, ImuReading, Stream, Twist
+
+MS = 1_000_000
+T0 = 1_718_359_200_000_000_000
+
+
+def make_cloud(k: int, beams: int = 4, cols: int = 8) -> np.ndarray:
+    c = np.zeros((beams, cols), OUSTER_DTYPE)
+    r = np.arange(beams * cols, dtype=np.float32).reshape(beams, cols)
+    c["x"] = 1.0 + r + k
+    c["y"] = -r / 10
+    c["z"] = 0.5 + k / 100
+    c["intensity"] = r * 2
+    c["ring"] = np.arange(beams)[:, None]
+    c["range"] = (1000 + r).astype(np.uint32)
+    c[0, 0] = np.zeros((), OUSTER_DTYPE)  # a no-return point
+    return c
+
+
+def make_image(k: int, w: int = 6, h: int = 4) -> np.ndarray:
+    img = np.zeros((h, w, 3), np.uint8)
+    img[..., 0] = 10 + k
+    img[..., 1] = np.arange(w)[None, :] * 20
+    img[..., 2] = np.arange(h)[:, None] * 40
+    return img
+
+
+def make_events(n: int = 3):
+    """(t, stream, value) in timestamp order: n LiDAR frames with every stream."""
+    ev = []
+    for k in range(n):
+        t = T0 + k * 100 * MS
+        ev.append((t, Stream.LIDAR, make_cloud(k)))
+        ev.append((t + 2 * MS, Stream.LEFT, make_image(k)))
+        ev.append((t + 2 * MS, Stream.RIGHT, make_image(k + 50)))
+        for j in range(4):
+            q = (0.0, 0.0, 0.1 * j, 1.0)
+            ev.append(
+                (t + j * 25 * MS + 1, Stream.IMU, ImuReading(q, (0.1, 0.2, k), (0.0, 0.0, 9.81)))
+            )
+        ev.append(
+            (
+                t + 5 * MS,
+                Stream.GNSS,
+                GnssFix(54.77 + k * 1e-6, -1.57, 60.0 + k, 2, tuple(float(i) for i in range(9)), 2),
+            )
+        )
+        ev.append((t + 7 * MS, Stream.LUX, 12.5 * (k + 1)))
+        ev.append((t + 9 * MS, Stream.CMD_VEL, Twist((0.2, 0.0, 0.0), (0.0, 0.0, 0.05 * k))))
+    ev.sort(key=lambda e: e[0])
+    return ev
+
+
+def write_bag(path: Path, events, **kw) -> Path:
+    from tomd_datasets.synth.writers import BagSink
+
+    with BagSink(path, **kw) as sink:
+        for t, s, v in events:
+            sink.write(t, s, v)
+    return path
