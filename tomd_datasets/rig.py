@@ -316,9 +316,7 @@ def parse_calibration(text: str, *, source: str = "calibration") -> Calibration:
         )
     for key, n in _EXPECTED.items():
         if key in segs and len(segs[key]) != n:
-            raise CalibrationError(
-                f"{source}: {key} has {len(segs[key])} numbers, expected {n}"
-            )
+            raise CalibrationError(f"{source}: {key} has {len(segs[key])} numbers, expected {n}")
     kwargs: dict[str, object] = {"R": segs["R"], "t": segs["t"], "K": segs["K"]}
     if "distortion" in segs:
         kwargs["distortion"] = segs["distortion"]

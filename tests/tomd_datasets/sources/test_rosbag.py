@@ -220,7 +220,7 @@ def test_corrupt_image_payload_is_a_decode_error(tmp_path):
 def test_not_a_bag(tmp_path):
     p = tmp_path / "notes.bag"
     p.write_text("hello\n")
-    with pytest.raises(SourceError, match="notes.bag"):
+    with pytest.raises(SourceError, match=r"notes\.bag: not a ROS bag"):
         BagSource([p]).open()
 
 
