@@ -119,6 +119,11 @@ class FrameTolerances:
         }.get(stream, 0)
 
     @property
+    def future_ns(self) -> int:
+        """How far past a frame's time a stream can still match (cmd_vel only looks back)."""
+        return max(self.image_ns, self.lux_ns, self.gnss_ns, self.imu_gap_ns)
+
+    @property
     def horizon_ns(self) -> int:
         """How far from a frame's time any stream is looked at."""
         return max(
@@ -335,7 +340,7 @@ def assemble_frames(
         return (start_ns is None or t >= start_ns) and (stop_ns is None or t < stop_ns)
 
     def flush(limit: int | None) -> Iterator[Frame]:
-        while pending and (limit is None or pending[0].timestamp_ns + tol.horizon_ns <= limit):
+        while pending and (limit is None or pending[0].timestamp_ns + tol.future_ns <= limit):
             lidar = pending.popleft()
             frame = _make_frame(lidar, sequence, state, buffers, tol, rep)
             if frame is not None:

@@ -130,7 +130,12 @@ _CHANNELS = {"bgra8": 4, "rgba8": 4, "bgr8": 3, "rgb8": 3, "mono8": 1, "8uc1": 1
 
 
 def decode_image_msg(msg: Any) -> npt.NDArray[np.uint8]:
-    """``sensor_msgs/Image`` → H×W×3 uint8 RGB (a copy).
+    """``sensor_msgs/Image`` → H×W×3 uint8 RGB.
+
+    For bgra8, bgr8, rgba8 and rgb8 the result is a zero-copy strided *view* of
+    the message buffer (channels reordered by slicing), so reading pays nothing
+    for images nobody looks at; ``np.ascontiguousarray`` makes a packed copy.
+    mono8/mono16 are expanded to three channels (a copy).
 
     Raises:
         DecodeError: unsupported encoding or a data size that disagrees with the header.
@@ -149,20 +154,15 @@ def decode_image_msg(msg: Any) -> npt.NDArray[np.uint8]:
     rows = data[: h * step].reshape(h, step)[:, : w * ch * bpp]
     if enc == "mono16":
         big = bool(msg.is_bigendian)
-        px = rows.view(">u2" if big else "<u2").reshape(h, w)
+        px = np.ascontiguousarray(rows).view(">u2" if big else "<u2").reshape(h, w)
         gray = (px >> 8).astype(np.uint8)
         return np.repeat(gray[:, :, None], 3, axis=2)
     img = rows.reshape(h, w, ch)
     if ch == 1:
         return np.repeat(img, 3, axis=2)
-    code = {
-        "bgra8": cv2.COLOR_BGRA2RGB,
-        "rgba8": cv2.COLOR_RGBA2RGB,
-        "bgr8": cv2.COLOR_BGR2RGB,
-    }.get(enc)
-    if code is None:  # rgb8
-        return np.ascontiguousarray(img)
-    return np.asarray(cv2.cvtColor(np.ascontiguousarray(img), code), dtype=np.uint8)
+    if enc in ("bgra8", "bgr8"):
+        return img[:, :, 2::-1]
+    return img[:, :, :3]
 
 
 def _decode_compressed(msg: Any) -> npt.NDArray[np.uint8]:
