@@ -1,0 +1,228 @@
+"""The model registry: named configurations, each declaring its inputs.
+
+Model files register entry points with :func:`register_model`; the public face
+is :func:`list_models`, :func:`get_model_spec` and :func:`create_model`
+(re-exported by ``model_zoo``). Architectures (model classes) register with
+:func:`register_architecture` so that a saved ``config.json`` can name its
+class and ``model_zoo.from_pretrained`` can dispatch on it.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import TYPE_CHECKING, Any, TypeVar
+
+from tomd_datasets.errors import ModelError
+
+from ._inputs import INPUTS
+
+if TYPE_CHECKING:
+    from torch import nn
+
+    from .hub import HubModel
+
+__all__ = [
+    "ModelSpec",
+    "get_architecture",
+    "get_model_spec",
+    "list_models",
+    "register_architecture",
+    "register_model",
+]
+
+#: Illumination split → metric → value (per cent), as printed in a paper table.
+PaperMetrics = Mapping[str, Mapping[str, float]]
+
+_EMPTY: Mapping[str, Any] = MappingProxyType({})
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """What the data side and the training loop need to know about a named model.
+
+    Attributes:
+        name: the registry name, passed to :func:`create_model`.
+        family: the architecture family (``"dmf"``: dynamic multiscale fusion
+            network; ``"offnet"``: the OFF-Net baseline).
+        fusion: the paper's fusion setting: ``"none"``, ``"early"``, ``"cross"``,
+            ``"mixed"``, or ``"baseline"`` for OFF-Net.
+        inputs: the keys ``forward`` reads from its input dict, each from the
+            vocabulary :data:`model_zoo.INPUTS`, without repeats.
+        input1: for ``dmf``, the input whose backbone features F1 are reduced,
+            filtered and concatenated; ``None`` for other families.
+        input2: for ``dmf``, the input whose features F2 generate the filters
+            (equal to ``input1`` in the single-input rows).
+        description: one line for listings and model cards.
+        kwargs: keyword arguments the entry point passes to the model class
+            (the paper's configuration).
+        tiny_kwargs: overrides that shrink the model for CPU tests and demos
+            (same architecture, small backbone and widths).
+        paper: metrics the paper reports for this configuration (accuracy,
+            IoU, F1 in per cent, FPS), keyed by illumination split
+            (``"low"``, ``"medium"``, ``"high"``, ``"overall"``).
+        hub_id: a Hub repository with trained weights, when one is published.
+    """
+
+    name: str
+    family: str
+    fusion: str
+    inputs: tuple[str, ...]
+    input1: str | None = None
+    input2: str | None = None
+    description: str = ""
+    kwargs: Mapping[str, Any] = field(default_factory=lambda: _EMPTY)
+    tiny_kwargs: Mapping[str, Any] = field(default_factory=lambda: _EMPTY)
+    paper: PaperMetrics = field(default_factory=lambda: _EMPTY)
+    hub_id: str | None = None
+
+    def __post_init__(self) -> None:
+        unknown = [k for k in self.inputs if k not in INPUTS]
+        if unknown:
+            raise ModelError(f"model {self.name!r} declares unknown inputs {unknown}")
+        if len(set(self.inputs)) != len(self.inputs):
+            raise ModelError(f"model {self.name!r} declares repeated inputs {self.inputs}")
+
+
+ModelT = TypeVar("ModelT", bound="nn.Module")
+EntryPoint = Callable[..., "nn.Module"]
+
+_model_entrypoints: dict[str, EntryPoint] = {}
+_model_specs: dict[str, ModelSpec] = {}
+_architectures: dict[str, type[nn.Module]] = {}
+
+
+def register_model(spec: ModelSpec) -> Callable[[Callable[..., ModelT]], Callable[..., ModelT]]:
+    """Decorator registering a model entry point under ``spec.name``.
+
+    The decorated function takes keyword overrides and returns a new model.
+
+    Raises:
+        ModelError: the name is already registered.
+    """
+
+    def decorator(fn: Callable[..., ModelT]) -> Callable[..., ModelT]:
+        if spec.name in _model_entrypoints:
+            raise ModelError(f"model {spec.name!r} is registered twice")
+        _model_entrypoints[spec.name] = fn
+        _model_specs[spec.name] = spec
+        return fn
+
+    return decorator
+
+
+def register_architecture(cls: type[ModelT]) -> type[ModelT]:
+    """Class decorator: make ``cls`` loadable by name from a ``config.json``."""
+    _architectures[cls.__name__] = cls
+    return cls
+
+
+def get_architecture(name: str) -> type[nn.Module]:
+    """The model class registered as ``name``.
+
+    Raises:
+        ModelError: no such architecture.
+    """
+    try:
+        return _architectures[name]
+    except KeyError:
+        raise ModelError(
+            f"unknown architecture {name!r}; known: {sorted(_architectures)}"
+        ) from None
+
+
+def list_models(pattern: str = "*", *, family: str | None = None) -> list[str]:
+    """Registered model names matching a shell ``pattern``, sorted.
+
+    Args:
+        pattern: e.g. ``"dmf_mixed_*"``.
+        family: keep only this family (``"dmf"``, ``"offnet"``).
+    """
+    return sorted(
+        name
+        for name, spec in _model_specs.items()
+        if fnmatch.fnmatchcase(name, pattern) and (family is None or spec.family == family)
+    )
+
+
+def get_model_spec(name: str) -> ModelSpec:
+    """The :class:`ModelSpec` registered as ``name``.
+
+    Raises:
+        ModelError: no such model.
+    """
+    try:
+        return _model_specs[name]
+    except KeyError:
+        raise ModelError(f"unknown model {name!r}; known models: {list_models()}") from None
+
+
+def get_entrypoint(name: str) -> EntryPoint:
+    """The entry point registered as ``name``.
+
+    Raises:
+        ModelError: no such model.
+    """
+    get_model_spec(name)
+    return _model_entrypoints[name]
+
+
+def create_model(
+    name: str,
+    *,
+    pretrained: str | None = None,
+    revision: str | None = None,
+    cache_dir: str | None = None,
+    local_files_only: bool = False,
+    token: str | bool | None = None,
+    **kwargs: Any,
+) -> HubModel:
+    """Build the registered model ``name``, optionally with trained weights.
+
+    Args:
+        name: a name from :func:`list_models`.
+        pretrained: a local directory or a Hub repo id (``"ORG/NAME"``) holding
+            ``config.json`` + ``model.safetensors`` written by
+            ``save_pretrained``/``push_to_hub``. Its recorded configuration is
+            the base, ``kwargs`` override it; weights load strictly (every
+            tensor present, every shape equal) and only from safetensors.
+        revision: Hub branch, tag or commit (Hub ids only).
+        cache_dir: Hub cache directory (default: huggingface_hub's).
+        local_files_only: never touch the network; use the Hub cache only.
+        token: Hub token, as in huggingface_hub.
+        **kwargs: overrides of the model class's keyword arguments, e.g.
+            ``backbone="resnet18"`` or the spec's ``tiny_kwargs``;
+            ``backbone_pretrained=True`` fetches ImageNet weights through timm
+            (network) and is never needed when ``pretrained`` is given.
+
+    Returns:
+        The model, in train mode without ``pretrained`` and in eval mode with it
+        (as huggingface_hub's ``from_pretrained`` does).
+
+    Raises:
+        ModelError: unknown name, bad arguments, or weights that cannot be
+            found, read or matched to the model (see ``model_zoo.hub``).
+    """
+    from .hub import HubModel, load_pretrained
+
+    spec = get_model_spec(name)
+    if pretrained is None:
+        try:
+            model = get_entrypoint(name)(**kwargs)
+        except TypeError as err:
+            raise ModelError(f"bad arguments for model {name!r}: {err}") from err
+        if not isinstance(model, HubModel):
+            raise ModelError(f"entry point of {name!r} did not return a HubModel")
+        return model
+
+    return load_pretrained(
+        str(pretrained),
+        expected_model=spec.name,
+        overrides=kwargs,
+        revision=revision,
+        cache_dir=cache_dir,
+        local_files_only=local_files_only,
+        token=token,
+    )

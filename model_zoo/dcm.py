@@ -1,0 +1,510 @@
+"""The paper's dynamic multiscale fusion network (DMF) and its Table IV configurations.
+
+Architecture (TOMD paper, section IV-A; DMNet, He et al., ICCV 2019)::
+
+    Input 1 ──► shared backbone ──► F1 ─┬──────────────────────────────┐
+    Input 2 ──► shared backbone ──► F2 ─┼─► DCM_k (k = 1, 3, 5, 7) ──► O_k
+                                        │                              │
+                              concat [F1, O_1, O_3, O_5, O_7] ◄─────────┘
+                              → 3×3 conv 512 + BN + ReLU → dropout 0.1 → 1×1 conv
+                              → bilinear upsampling to the input size → logits
+
+* **Backbone**: a timm ``features_only`` model at output stride 8, its last
+  feature map used (default ``resnet50`` with ``output_stride=8``: layer3/4
+  dilated 2/4, the parameter shapes of DRN-A-50). One backbone, shared by both
+  inputs (the paper's "shared backbone"); when both inputs are the same key
+  (the single-input rows of Table IV) it runs once and F2 = F1.
+* **Inputs with 1 channel** (D_s, D_d) reach the 3-channel backbone through a
+  per-input 1×1 convolution 1 → 3 (no bias) whose weights start at 1: it feeds
+  (D, D, D) to the RGB stem, which equals timm's ``in_chans=1`` adaptation of a
+  pretrained first conv (the three RGB kernels summed), and is then learned.
+  3-channel inputs (RGB, rgD) go straight in, so with RGB + rgD every layer,
+  the first conv included, is shared, as the paper describes.
+* **DCM** (``DynamicConvModule``): f_k = 1×1 conv + BN + ReLU reduces F1 to
+  c' channels; g_k = adaptive average pooling of F2 to k×k then a 1×1 conv
+  gives one k×k filter per sample and channel; depthwise convolution of
+  f_k(F1) with g_k(F2) — all samples in one grouped conv (groups = B·c') —
+  then BN + ReLU and the 1×1 conv (+ BN + ReLU) that gives O_k, as in DMNet's
+  reference implementation.
+* **Which F is concatenated**: F1, the features the filters are applied to
+  (DMNet concatenates the map its DCMs filter). In cross/mixed fusion F1 is
+  the RGB stream and F2 (depth or rgD) only shapes the filters.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from tomd_datasets.errors import ModelError
+
+from ._inputs import INPUTS
+from ._layers import ConvBNReLU
+from ._registry import ModelSpec, register_architecture, register_model
+from .hub import HubModel
+
+__all__ = [
+    "DynamicConvModule",
+    "DynamicFusionNet",
+    "DynamicMultiscaleHead",
+    "adaptive_avg_pool_matmul",
+    "dynamic_depthwise_conv",
+]
+
+# -- blocks --------------------------------------------------------------------
+
+
+def _pool_matrix(size: int, bins: int, like: Tensor) -> Tensor:
+    """``(bins, size)`` averaging matrix with adaptive_avg_pool's bin edges."""
+    weights = torch.zeros(bins, size, dtype=like.dtype, device=like.device)
+    for i in range(bins):
+        start = (i * size) // bins
+        end = -((-(i + 1) * size) // bins)  # ceil((i + 1) * size / bins)
+        weights[i, start:end] = 1.0 / (end - start)
+    return weights
+
+
+def adaptive_avg_pool_matmul(x: Tensor, bins: int) -> Tensor:
+    """``F.adaptive_avg_pool2d(x, bins)`` as two matrix products.
+
+    Same bins (start = ⌊i·H/k⌋, end = ⌈(i+1)·H/k⌉) and same values; a
+    rectangle's mean is a row mean of column means. Used because ONNX has no
+    adaptive pooling when k does not divide H (k = 3, 5, 7 rarely do), and the
+    matrices are tiny.
+
+    Args:
+        x: ``(B, C, H, W)``.
+        bins: output size k.
+
+    Returns:
+        ``(B, C, k, k)``.
+    """
+    rows = _pool_matrix(int(x.shape[-2]), bins, x)
+    cols = _pool_matrix(int(x.shape[-1]), bins, x)
+    return torch.matmul(torch.matmul(rows, x), cols.t())
+
+
+def dynamic_depthwise_conv(x: Tensor, filters: Tensor) -> Tensor:
+    """Convolve each sample's channels with that sample's own k×k filters.
+
+    All B·C (sample, channel) pairs run as one grouped convolution over a
+    ``(1, B·C, H, W)`` view, instead of a Python loop over the batch. Output
+    keeps the input size: odd k pads (k−1)/2 on every side; even k pads one
+    more row/column at the top/left than at the bottom/right (DMNet's choice).
+    Like ``F.conv2d`` this is cross-correlation.
+
+    Args:
+        x: ``(B, C, H, W)`` features.
+        filters: ``(B, C, k, k)`` per-sample depthwise filters.
+
+    Returns:
+        ``(B, C, H, W)``.
+
+    Raises:
+        ModelError: batch/channel counts differ or filters are not square.
+    """
+    # Plain ints: when traced for export the sizes become constants, which
+    # ONNX needs for the kernel shape and the group count.
+    b, c, h, w = (int(s) for s in x.shape)
+    if filters.shape[0] != b or filters.shape[1] != c or filters.shape[2] != filters.shape[3]:
+        raise ModelError(f"filters {tuple(filters.shape)} do not fit features {tuple(x.shape)}")
+    k = int(filters.shape[-1])
+    pad = (k - 1) // 2
+    # F.pad order: (left, right, top, bottom)
+    padding = (pad, pad, pad, pad) if k % 2 == 1 else (pad + 1, pad, pad + 1, pad)
+    x = F.pad(x.reshape(1, b * c, h, w), padding)
+    out = F.conv2d(x, filters.reshape(b * c, 1, k, k), groups=b * c)
+    return out.reshape(b, c, h, w)
+
+
+class DynamicConvModule(nn.Module):
+    """One DCM: ``O_k = Conv1×1(f_k(F1) ⊛ g_k(F2))`` (paper Eq. 1).
+
+    Args:
+        in_channels: c, channels of F1 and F2.
+        channels: c', channels of the reduced map and of O_k.
+        kernel_size: k, size of the generated filters (any k ≥ 1).
+    """
+
+    def __init__(self, in_channels: int, channels: int, kernel_size: int) -> None:
+        super().__init__()
+        if kernel_size < 1:
+            raise ModelError(f"DCM kernel size must be >= 1, got {kernel_size}")
+        self.kernel_size = kernel_size
+        self.filter_gen = nn.Conv2d(in_channels, channels, 1)  # g_k after pooling
+        self.reduce = ConvBNReLU(in_channels, channels, 1)  # f_k
+        self.norm = nn.BatchNorm2d(channels)
+        self.act = nn.ReLU(inplace=True)
+        self.fuse = ConvBNReLU(channels, channels, 1)  # the 1×1 conv giving O_k
+
+    def filters(self, f2: Tensor) -> Tensor:
+        """``g_k(F2)``: ``(B, c, h, w)`` → per-sample filters ``(B, c', k, k)``."""
+        filters: Tensor = self.filter_gen(adaptive_avg_pool_matmul(f2, self.kernel_size))
+        return filters
+
+    def forward(self, f1: Tensor, f2: Tensor) -> Tensor:
+        """``(B, c, h, w)`` ×2 → O_k ``(B, c', h, w)``."""
+        out = dynamic_depthwise_conv(self.reduce(f1), self.filters(f2))
+        o_k: Tensor = self.fuse(self.act(self.norm(out)))
+        return o_k
+
+
+class DynamicMultiscaleHead(nn.Module):
+    """Parallel DCMs and the DMNet bottleneck/classifier.
+
+    Args:
+        in_channels: c of F1/F2.
+        channels: c' of each DCM and width of the 3×3 bottleneck (512 in DMNet).
+        kernel_sizes: the DCM filter sizes.
+        bottleneck_channels: output channels of the 3×3 bottleneck.
+        num_classes: output classes.
+        dropout: channel dropout before the classifier.
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        channels: int,
+        kernel_sizes: Sequence[int],
+        bottleneck_channels: int,
+        num_classes: int,
+        dropout: float,
+    ) -> None:
+        super().__init__()
+        self.dcms = nn.ModuleList(DynamicConvModule(in_channels, channels, k) for k in kernel_sizes)
+        self.bottleneck = ConvBNReLU(
+            in_channels + len(kernel_sizes) * channels, bottleneck_channels, 3
+        )
+        self.dropout = nn.Dropout2d(dropout)
+        self.classifier = nn.Conv2d(bottleneck_channels, num_classes, 1)
+        nn.init.normal_(self.classifier.weight, std=0.01)  # mmseg's conv_seg init
+        if self.classifier.bias is not None:
+            nn.init.zeros_(self.classifier.bias)
+
+    def forward(self, f1: Tensor, f2: Tensor) -> Tensor:
+        """F1, F2 ``(B, c, h, w)`` → logits ``(B, num_classes, h, w)``."""
+        features = torch.cat([f1, *(dcm(f1, f2) for dcm in self.dcms)], dim=1)
+        logits: Tensor = self.classifier(self.dropout(self.bottleneck(features)))
+        return logits
+
+
+def _input_adapter() -> nn.Conv2d:
+    """1 → 3 channel 1×1 conv starting as (D, D, D): timm's sum-of-RGB-kernels rule."""
+    conv = nn.Conv2d(1, 3, 1, bias=False)
+    nn.init.ones_(conv.weight)
+    return conv
+
+
+# -- model -----------------------------------------------------------------------
+
+
+@register_architecture
+class DynamicFusionNet(HubModel):
+    """Dynamic multiscale fusion network: shared backbone, parallel DCMs, DMNet head.
+
+    Args:
+        input1: input key whose features F1 are filtered and concatenated.
+        input2: input key whose features F2 generate the filters (same key as
+            ``input1`` for the single-input configurations).
+        backbone: timm model name (``features_only`` and ``output_stride``
+            must be supported).
+        output_stride: backbone output stride (8 = DRN-A).
+        kernel_sizes: DCM filter sizes.
+        reduced_channels: c' of each DCM.
+        bottleneck_channels: width of the 3×3 bottleneck.
+        dropout: dropout before the classifier.
+        num_classes: output classes (2: non-traversable, traversable).
+        backbone_pretrained: load timm's ImageNet weights into the backbone
+            (downloads; never needed when loading saved weights).
+        max_depth_m: depth clip/scale used by ``preprocess``, metres.
+        model_name: registry name, recorded in config.json.
+
+    Forward:
+        ``model({input1: x1, input2: x2})`` with raw tensors (see
+        ``model_zoo.INPUTS``) → logits ``(B, num_classes, H, W)``.
+    """
+
+    def __init__(
+        self,
+        input1: str = "rgb",
+        input2: str = "rgd_d",
+        *,
+        backbone: str = "resnet50",
+        output_stride: int = 8,
+        kernel_sizes: Sequence[int] = (1, 3, 5, 7),
+        reduced_channels: int = 512,
+        bottleneck_channels: int = 512,
+        dropout: float = 0.1,
+        num_classes: int = 2,
+        backbone_pretrained: bool = False,
+        max_depth_m: float = 100.0,
+        model_name: str | None = None,
+    ) -> None:
+        super().__init__()
+        for key in (input1, input2):
+            if key not in INPUTS or INPUTS[key].channels == 0:
+                raise ModelError(f"{key!r} is not an image-like input of the vocabulary")
+        self.input1 = input1
+        self.input2 = input2
+        self.required_inputs = (input1,) if input1 == input2 else (input1, input2)
+        self.backbone_name = backbone
+        self.output_stride = output_stride
+        self.kernel_sizes = tuple(int(k) for k in kernel_sizes)
+        self.reduced_channels = reduced_channels
+        self.bottleneck_channels = bottleneck_channels
+        self.dropout_rate = dropout
+        self.num_classes = num_classes
+        self.backbone_pretrained = backbone_pretrained
+        self.max_depth_m = max_depth_m
+        self.model_name = model_name
+
+        import timm  # deferred: importing model_zoo must stay light
+
+        try:
+            backbone_net: Any = timm.create_model(
+                backbone,
+                pretrained=backbone_pretrained,
+                features_only=True,
+                out_indices=(-1,),
+                output_stride=output_stride,
+            )
+        except (RuntimeError, ValueError, TypeError, OSError) as err:
+            raise ModelError(f"cannot build timm backbone {backbone!r}: {err}") from err
+        self.backbone: nn.Module = backbone_net
+        in_channels = int(backbone_net.feature_info.channels()[-1])
+        self.adapters = nn.ModuleDict(
+            {key: _input_adapter() for key in self.required_inputs if INPUTS[key].channels == 1}
+        )
+        self.head = DynamicMultiscaleHead(
+            in_channels,
+            reduced_channels,
+            self.kernel_sizes,
+            bottleneck_channels,
+            num_classes,
+            dropout,
+        )
+
+    def get_config(self) -> dict[str, Any]:
+        return {
+            "input1": self.input1,
+            "input2": self.input2,
+            "backbone": self.backbone_name,
+            "output_stride": self.output_stride,
+            "kernel_sizes": list(self.kernel_sizes),
+            "reduced_channels": self.reduced_channels,
+            "bottleneck_channels": self.bottleneck_channels,
+            "dropout": self.dropout_rate,
+            "num_classes": self.num_classes,
+            "backbone_pretrained": self.backbone_pretrained,
+            "max_depth_m": self.max_depth_m,
+            "model_name": self.model_name,
+        }
+
+    def extract(self, key: str, x: Tensor) -> Tensor:
+        """Backbone features of one normalised input: ``(B, C_in, H, W)`` → ``(B, c, H/8, W/8)``."""
+        if key in self.adapters:
+            x = self.adapters[key](x)
+        features: list[Tensor] = self.backbone(x)
+        return features[-1]
+
+    def forward_features(self, inputs: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:
+        """F1, F2 from normalised inputs (F2 is F1 for single-input configurations)."""
+        f1 = self.extract(self.input1, inputs[self.input1])
+        f2 = f1 if self.input2 == self.input1 else self.extract(self.input2, inputs[self.input2])
+        return f1, f2
+
+    def forward_normalized(self, inputs: Mapping[str, Tensor]) -> Tensor:
+        """Normalised inputs → logits ``(B, num_classes, H, W)`` at the input size."""
+        size = inputs[self.input1].shape[-2:]
+        f1, f2 = self.forward_features(inputs)
+        logits = self.head(f1, f2)
+        return F.interpolate(logits, size=size, mode="bilinear", align_corners=False)
+
+
+# -- builder ---------------------------------------------------------------------
+
+
+def _create(name: str, **kwargs: Any) -> DynamicFusionNet:
+    spec = default_cfgs[name]
+    config: dict[str, Any] = {"input1": spec.input1, "input2": spec.input2, **spec.kwargs}
+    config.update(kwargs)
+    config["model_name"] = name
+    return DynamicFusionNet(**config)
+
+
+# -- default configurations (Table IV) ---------------------------------------------
+
+_SHORT = {
+    "rgb": "rgb",
+    "ds": "sparse_depth",
+    "dd": "dense_depth",
+    "rgds": "rgd_s",
+    "rgdd": "rgd_d",
+}
+_LABEL = {"rgb": "RGB", "ds": "D_s", "dd": "D_d", "rgds": "rgD_s", "rgdd": "rgD_d"}
+
+_PAPER_KWARGS: Mapping[str, Any] = {
+    "backbone": "resnet50",
+    "output_stride": 8,
+    "kernel_sizes": (1, 3, 5, 7),
+    "reduced_channels": 512,
+    "bottleneck_channels": 512,
+    "dropout": 0.1,
+}
+_TINY_KWARGS: Mapping[str, Any] = {
+    "backbone": "test_resnet",
+    "reduced_channels": 16,
+    "bottleneck_channels": 32,
+}
+
+
+def _m(acc: float, iou: float, f1: float) -> dict[str, float]:
+    return {"accuracy": acc, "iou": iou, "f1": f1}
+
+
+# Table IV of the paper, (a) low, (b) medium, (c) high, (d) summary. The
+# single-modality depth rows appear in the summary only.
+_TABLE_IV: dict[tuple[str, str], dict[str, dict[str, float]]] = {
+    ("rgb", "rgb"): {
+        "low": _m(91.06, 80.13, 88.46),
+        "medium": _m(96.71, 91.71, 95.36),
+        "high": _m(92.68, 79.58, 79.58),  # F1 = IoU as printed (likely a typo)
+        "overall": _m(94.18, 85.47, 89.30),
+    },
+    ("ds", "ds"): {"overall": _m(94.74, 86.10, 91.72)},
+    ("dd", "dd"): {"overall": _m(94.91, 86.52, 92.09)},
+    ("rgds", "rgds"): {
+        "low": _m(94.51, 86.65, 92.36),
+        "medium": _m(96.54, 90.95, 94.67),
+        "high": _m(91.09, 75.34, 84.33),
+        "overall": _m(94.53, 85.59, 91.25),
+    },
+    ("rgdd", "rgdd"): {
+        "low": _m(94.65, 87.02, 92.72),
+        "medium": _m(95.77, 89.88, 94.40),
+        "high": _m(92.71, 79.88, 87.95),
+        "overall": _m(95.07, 87.18, 92.59),
+    },
+    ("rgb", "ds"): {
+        "low": _m(95.49, 89.27, 94.15),
+        "medium": _m(97.61, 93.71, 96.56),
+        "high": _m(90.88, 73.19, 80.60),
+        "overall": _m(95.30, 87.18, 91.72),
+    },
+    ("rgb", "dd"): {
+        "low": _m(95.78, 89.99, 94.57),
+        "medium": _m(97.60, 93.79, 96.63),
+        "high": _m(91.52, 75.40, 83.05),
+        "overall": _m(95.41, 87.57, 92.25),
+    },
+    ("rgb", "rgds"): {
+        "low": _m(95.32, 89.02, 94.01),
+        "medium": _m(97.24, 92.87, 96.11),
+        "high": _m(91.50, 75.48, 83.11),
+        "overall": _m(95.24, 87.23, 92.09),
+    },
+    ("rgb", "rgdd"): {
+        "low": _m(95.62, 89.62, 94.37),
+        "medium": _m(97.19, 93.05, 96.17),
+        "high": _m(93.76, 82.01, 88.90),
+        # Table III adds the speed: 25.58 FPS on an A100.
+        "overall": {**_m(95.85, 89.16, 94.27), "fps": 25.58},
+    },
+}
+
+
+def _cfg(fusion: str, short1: str, short2: str) -> ModelSpec:
+    name = f"dmf_{fusion}_{short1}_{short2}"
+    key1, key2 = _SHORT[short1], _SHORT[short2]
+    pair = f"{_LABEL[short1]}/{_LABEL[short2]}"
+    return ModelSpec(
+        name=name,
+        family="dmf",
+        fusion=fusion,
+        inputs=(key1,) if key1 == key2 else (key1, key2),
+        input1=key1,
+        input2=key2,
+        description=(
+            f"Dynamic multiscale fusion network, {fusion} fusion, Input 1 / Input 2 = {pair} "
+            "(TOMD paper, Table IV)."
+        ),
+        kwargs=_PAPER_KWARGS,
+        tiny_kwargs=_TINY_KWARGS,
+        paper=_TABLE_IV[(short1, short2)],
+    )
+
+
+default_cfgs: dict[str, ModelSpec] = {
+    spec.name: spec
+    for spec in (
+        _cfg("none", "rgb", "rgb"),
+        _cfg("none", "ds", "ds"),
+        _cfg("none", "dd", "dd"),
+        _cfg("early", "rgds", "rgds"),
+        _cfg("early", "rgdd", "rgdd"),
+        _cfg("cross", "rgb", "ds"),
+        _cfg("cross", "rgb", "dd"),
+        _cfg("mixed", "rgb", "rgds"),
+        _cfg("mixed", "rgb", "rgdd"),
+    )
+}
+
+# -- entry points -----------------------------------------------------------------
+
+
+@register_model(default_cfgs["dmf_none_rgb_rgb"])
+def dmf_none_rgb_rgb(**kwargs: Any) -> DynamicFusionNet:
+    """No fusion: RGB / RGB."""
+    return _create("dmf_none_rgb_rgb", **kwargs)
+
+
+@register_model(default_cfgs["dmf_none_ds_ds"])
+def dmf_none_ds_ds(**kwargs: Any) -> DynamicFusionNet:
+    """No fusion: sparse depth / sparse depth."""
+    return _create("dmf_none_ds_ds", **kwargs)
+
+
+@register_model(default_cfgs["dmf_none_dd_dd"])
+def dmf_none_dd_dd(**kwargs: Any) -> DynamicFusionNet:
+    """No fusion: dense depth / dense depth."""
+    return _create("dmf_none_dd_dd", **kwargs)
+
+
+@register_model(default_cfgs["dmf_early_rgds_rgds"])
+def dmf_early_rgds_rgds(**kwargs: Any) -> DynamicFusionNet:
+    """Early fusion: rgD_s / rgD_s."""
+    return _create("dmf_early_rgds_rgds", **kwargs)
+
+
+@register_model(default_cfgs["dmf_early_rgdd_rgdd"])
+def dmf_early_rgdd_rgdd(**kwargs: Any) -> DynamicFusionNet:
+    """Early fusion: rgD_d / rgD_d."""
+    return _create("dmf_early_rgdd_rgdd", **kwargs)
+
+
+@register_model(default_cfgs["dmf_cross_rgb_ds"])
+def dmf_cross_rgb_ds(**kwargs: Any) -> DynamicFusionNet:
+    """Cross fusion: RGB / sparse depth."""
+    return _create("dmf_cross_rgb_ds", **kwargs)
+
+
+@register_model(default_cfgs["dmf_cross_rgb_dd"])
+def dmf_cross_rgb_dd(**kwargs: Any) -> DynamicFusionNet:
+    """Cross fusion: RGB / dense depth."""
+    return _create("dmf_cross_rgb_dd", **kwargs)
+
+
+@register_model(default_cfgs["dmf_mixed_rgb_rgds"])
+def dmf_mixed_rgb_rgds(**kwargs: Any) -> DynamicFusionNet:
+    """Mixed fusion: RGB / rgD_s."""
+    return _create("dmf_mixed_rgb_rgds", **kwargs)
+
+
+@register_model(default_cfgs["dmf_mixed_rgb_rgdd"])
+def dmf_mixed_rgb_rgdd(**kwargs: Any) -> DynamicFusionNet:
+    """Mixed fusion: RGB / rgD_d, the paper's best configuration."""
+    return _create("dmf_mixed_rgb_rgdd", **kwargs)
