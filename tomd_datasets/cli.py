@@ -49,7 +49,8 @@ def _topic_map(args: argparse.Namespace) -> object:
             stream = Stream(name)
         except ValueError:
             raise ConfigError(
-                f"--topic: unknown stream {name!r}; streams are {', '.join(s.value for s in Stream)}"
+                f"--topic: unknown stream {name!r}; "
+                f"streams are {', '.join(s.value for s in Stream)}"
             ) from None
         tm = tm.with_topic(stream, topic)
     return tm
@@ -105,7 +106,8 @@ def _synth_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     p.add_argument(
         "--annotate-every",
         type=int,
-        help="write a mask for every Nth LiDAR frame (default 1; the real set annotates every 10th)",
+        help="write a mask for every Nth LiDAR frame "
+        "(default 1; the real set annotates every 10th)",
     )
     p.add_argument(
         "--format",
@@ -118,7 +120,8 @@ def _synth_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         "--image-encoding",
         choices=["bgra8", "bgr8", "rgb8", "jpeg", "png"],
         default="bgra8",
-        help="bag image encoding; jpeg/png write CompressedImage (default bgra8, as the ZED driver)",
+        help="bag image encoding; jpeg/png write CompressedImage "
+        "(default bgra8, as the ZED driver)",
     )
     p.add_argument(
         "--lux-type",

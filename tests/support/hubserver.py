@@ -698,13 +698,27 @@ def use_hub(
     saved_env = {key: os.environ.get(key) for key in env}
     saved_attrs = {key: getattr(constants, key) for key in attrs}
     saved_api_endpoint = hf_api.api.endpoint
+    # `datasets` copies the endpoint and offline flag into its own config at import;
+    # when another test imported it first, those copies must be patched too.
+    import datasets.config as ds_config
+
+    ds_attrs: dict[str, Any] = {
+        "HF_ENDPOINT": endpoint,
+        "HUB_DATASETS_URL": endpoint + "/datasets/{repo_id}/resolve/{revision}/{path}",
+        "HF_HUB_OFFLINE": offline,
+    }
+    saved_ds = {key: getattr(ds_config, key) for key in ds_attrs if hasattr(ds_config, key)}
     os.environ.update(env)
     for key, value in attrs.items():
         setattr(constants, key, value)
+    for key, value in ds_attrs.items():
+        setattr(ds_config, key, value)
     hf_api.api.endpoint = endpoint
     try:
         yield
     finally:
+        for key, value in saved_ds.items():
+            setattr(ds_config, key, value)
         for key, old in saved_env.items():
             if old is None:
                 os.environ.pop(key, None)

@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
-from tomd_datasets.sources.base import Source, SourceSpec, discover_sources, open_source
+from tomd_datasets.sources.base import (
+    Source,
+    SourceSpec,
+    check_unique_names,
+    discover_sources,
+    open_source,
+)
 from tomd_datasets.sources.records import (
     OUSTER_DTYPE,
     GnssFix,
@@ -33,6 +39,7 @@ __all__ = [
     "TopicInfo",
     "TopicMap",
     "Twist",
+    "check_unique_names",
     "default_topic_map",
     "discover_sources",
     "load_topic_map",

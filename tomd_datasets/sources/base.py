@@ -12,7 +12,7 @@ from tomd_datasets.errors import SourceError, SourceNotFoundError
 from tomd_datasets.sources.records import Sample, Stream
 from tomd_datasets.sources.topicmap import TopicInfo, TopicMap
 
-__all__ = ["Source", "SourceSpec", "discover_sources", "open_source"]
+__all__ = ["Source", "SourceSpec", "check_unique_names", "discover_sources", "open_source"]
 
 _BAG_SUFFIXES = {".bag", ".mcap", ".db3"}
 
@@ -90,11 +90,25 @@ def discover_sources(
                 "(with Images/ or Pointclouds/)"
             )
         out += found
-    names = [s.name for s in out]
-    dup = {n for n in names if names.count(n) > 1}
-    if dup:
-        raise SourceError(f"two sources share the sequence name {sorted(dup)[0]!r}; rename one")
     return out
+
+
+def check_unique_names(specs: Sequence[SourceSpec]) -> None:
+    """Refuse two sources of one sequence name (a bag and its released copy, say).
+
+    Conversion calls this: the same sequence twice would duplicate every frame.
+
+    Raises:
+        SourceError: naming the sequence and both paths.
+    """
+    seen: dict[str, SourceSpec] = {}
+    for s in specs:
+        if s.name in seen:
+            raise SourceError(
+                f"two sources share the sequence name {s.name!r} ({seen[s.name].paths[0]} and "
+                f"{s.paths[0]}); convert one of them, or rename one"
+            )
+        seen[s.name] = s
 
 
 def _classify(p: Path, topic_map: TopicMap | None) -> list[SourceSpec]:

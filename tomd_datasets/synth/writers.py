@@ -114,7 +114,7 @@ class BagSink:
             self.writer.set_compression(Writer.CompressionFormat.LZ4)
         self.image_encoding = image_encoding
         self.lux_type = lux_type
-        self.topics = dict(DEFAULT_BAG_TOPICS, **(topics or {}))
+        self.topics = {**DEFAULT_BAG_TOPICS, **(topics or {})}
         self._conns: dict[Stream, Any] = {}
         self._seq: dict[Stream, int] = {}
         self.count = 0
@@ -335,8 +335,8 @@ class ReleasedSink:
             stamped = not rel.startswith("Control") and not rel.startswith("Lux")
             pre = ["field.header.seq", "field.header.stamp", "field.header.frame_id"]
             header = ["%time", *(pre if stamped else []), *[f"field.{n}" for n in names]]
-            recv = t_ns + 1_500_000  # receive time lags the stamp, as in a real bag
-            row = [recv, *([seq, t_ns, "frame"] if stamped else []), *values]
+            # %time is the bag record time, which the synthetic bags set to the stamp
+            row = [t_ns, *([seq, t_ns, "frame"] if stamped else []), *values]
         self._writer(rel, header).writerow(row)
 
     def write(self, t_ns: int, stream: Stream, value: Any) -> None:
@@ -366,7 +366,7 @@ class ReleasedSink:
                 *(f"position_covariance{i}" for i in range(9)),
                 "position_covariance_type",
             ]
-            vals = [
+            gvals: list[object] = [
                 fix.status,
                 f"{fix.latitude:.10f}",
                 f"{fix.longitude:.10f}",
@@ -374,7 +374,7 @@ class ReleasedSink:
                 *(f"{c:.6g}" for c in fix.covariance),
                 fix.covariance_type,
             ]
-            self._row("GPS/navstafix.csv", t_ns, names, vals)
+            self._row("GPS/navstafix.csv", t_ns, names, gvals)
             self._row(
                 "GPS/pvt.csv",
                 t_ns,

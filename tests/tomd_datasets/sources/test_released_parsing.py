@@ -180,3 +180,18 @@ def test_csv_header_that_is_data(tmp_path):
     p.write_text("1718359200.0,12\n")
     with pytest.raises(DecodeError, match="looks like data"):
         read_csv_table(p)
+
+
+def test_discover_and_unique_names(tmp_path):
+    from tomd_datasets.errors import SourceError
+    from tomd_datasets.sources import check_unique_names, discover_sources
+
+    seq = _seq(tmp_path / "TOMD")
+    (tmp_path / "bags").mkdir()
+    (tmp_path / "bags" / f"{seq.name}.bag").write_bytes(b"#ROSBAG V2.0\n")
+    specs = discover_sources([tmp_path / "TOMD", tmp_path / "bags"])
+    assert [(s.kind, s.name) for s in specs] == [("released", seq.name), ("bag", seq.name)]
+    with pytest.raises(SourceError, match="share the sequence name"):
+        check_unique_names(specs)
+    with pytest.raises(SourceNotFoundError, match="holds no bag"):
+        discover_sources([tmp_path / "bags" / ".." / "TOMD" / seq.name / "Images"])

@@ -1,0 +1,84 @@
+"""Helpers shared by the benchmark scripts: a realistic synthetic scan and timing.
+
+Nothing here is imported by the package or the tests.
+"""
+
+from __future__ import annotations
+
+import time
+import tracemalloc
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = ["median_ms", "ouster_scan", "peak_memory_mib"]
+
+
+def ouster_scan(
+    rows: int = 128,
+    cols: int = 2048,
+    *,
+    vfov_deg: float = 45.0,
+    height_m: float = 0.55,
+    half_width_m: float = 3.5,
+    front_m: float = 28.0,
+    back_m: float = 15.0,
+    max_range_m: float = 120.0,
+    dropout: float = 0.05,
+    seed: int = 0,
+) -> npt.NDArray[np.float32]:
+    """A ray-cast OS1-like scan of a trail: ground plane, two side walls, end walls.
+
+    ``rows`` beams spread evenly over ``vfov_deg`` (centred on the horizon),
+    ``cols`` azimuths over 360°, in the LiDAR frame (x forward, y left, z up,
+    metres) with the sensor ``height_m`` above the ground. The side walls stop
+    at 3 m height so that upward beams see "sky": no return, stored as (0, 0, 0),
+    like the real driver; ``dropout`` of the remaining returns are zeroed too.
+    Returns a ``(rows * cols, 3)`` float32 array in scan order.
+    """
+    rng = np.random.default_rng(seed)
+    elev = np.deg2rad(np.linspace(vfov_deg / 2, -vfov_deg / 2, rows))
+    azim = np.deg2rad(np.arange(cols) * (360.0 / cols))
+    el, az = np.meshgrid(elev, azim, indexing="ij")
+    d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1)
+    d = d.reshape(-1, 3)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_ground = np.where(d[:, 2] < 0, -height_m / d[:, 2], np.inf)
+        t_side = np.where(d[:, 1] != 0, half_width_m / np.abs(d[:, 1]), np.inf)
+        wall_top = 3.0 - height_m
+        side_z = t_side * d[:, 2]
+        t_side = np.where(side_z < wall_top, t_side, np.inf)
+        t_end = np.where(d[:, 0] > 0, front_m / d[:, 0], back_m / -d[:, 0])
+        end_z = t_end * d[:, 2]
+        t_end = np.where(end_z < 8.0 - height_m, t_end, np.inf)
+    t = np.minimum(np.minimum(t_ground, t_side), t_end)
+    hit = np.isfinite(t) & (t <= max_range_m) & (rng.random(t.shape) >= dropout)
+    t = np.where(hit, t + rng.normal(0.0, 0.01, t.shape), 0.0)
+    pts = d * t[:, None]
+    pts[~hit] = 0.0
+    return pts.astype(np.float32)
+
+
+def median_ms(fn: Callable[[], Any], repeats: int, *, warmup: int = 1) -> float:
+    """Median wall time of ``fn()`` in milliseconds over ``repeats`` runs."""
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return float(np.median(times) * 1e3)
+
+
+def peak_memory_mib(fn: Callable[[], Any]) -> float:
+    """Peak Python-tracked allocation (numpy buffers included) of one ``fn()`` call, MiB."""
+    tracemalloc.start()
+    try:
+        fn()
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    return peak / 2**20
