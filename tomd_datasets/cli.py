@@ -276,8 +276,10 @@ def _demo_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     p = sub.add_parser(
         "demo",
         help="the whole pipeline on a small synthetic TOMD (start here)",
-        description="Synthesise a small mini-TOMD (bags and released layout) into OUT and "
-        "inspect every sequence through both reader paths.",
+        description="Synthesise a small mini-TOMD (bags and released layout) into OUT, "
+        "inspect every sequence through both reader paths, convert the bags into a "
+        "Hub-ready dataset repository (OUT/tomd) and load it back with "
+        "datasets.load_dataset.",
     )
     p.add_argument(
         "out", nargs="?", type=Path, default=Path("tomd-demo"), help="default ./tomd-demo"
@@ -288,28 +290,52 @@ def _demo_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
+    from tomd_datasets.dataset import ConvertOptions, convert
     from tomd_datasets.inspection import inspect_source
     from tomd_datasets.sources import discover_sources
     from tomd_datasets.synth.world import SynthConfig
     from tomd_datasets.synth.writers import SynthOptions, write_synth
 
     cfg = SynthConfig(seed=args.seed)
-    print(f"[1/2] synthesising {cfg.sequences} sequences into {args.out}")
-    write_synth(args.out, cfg, SynthOptions(overwrite=True), progress=not args.quiet)
-    print("[2/2] reading them back (bags, then the released layout)")
+    out: Path = args.out
+    print(f"[1/4] synthesising {cfg.sequences} sequences into {out}")
+    write_synth(out, cfg, SynthOptions(overwrite=True), progress=not args.quiet)
+    print("[2/4] reading them back (bags, then the released layout)")
     for sub in ("bags", "TOMD"):
-        for spec in discover_sources([args.out / sub]):
+        for spec in discover_sources([out / sub]):
             print(inspect_source(spec, progress=False).render())
-    print(f"done: the synthetic TOMD is in {args.out}")
+    repo = out / "tomd"
+    print(f"[3/4] converting the bags into a dataset repository at {repo}")
+    result = convert([out / "bags"], repo, ConvertOptions(overwrite=True, progress=not args.quiet))
+    print(result.summary())
+    print("[4/4] loading it with datasets.load_dataset")
+    import datasets
+
+    if args.quiet:
+        datasets.disable_progress_bars()
+
+    for config in ("annotated", "sequences"):
+        ds = datasets.load_dataset(str(repo), config)
+        sizes = ", ".join(f"{name} {len(split)}" for name, split in ds.items())
+        print(f"  load_dataset({str(repo)!r}, {config!r}): {sizes}")
+    print(f"done: the synthetic TOMD is in {out}, its dataset repository in {repo}")
     return 0
 
 
 # -- entry point ------------------------------------------------------------------------
 
+
+def _dataset_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    from tomd_datasets.dataset.cli import add_parsers
+
+    add_parsers(sub)
+
+
 _PARSERS: list[Callable[[argparse._SubParsersAction[argparse.ArgumentParser]], None]] = [
     _demo_parser,
     _synth_parser,
     _inspect_parser,
+    _dataset_parsers,
     _salvage_parser,
 ]
 

@@ -1,0 +1,44 @@
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from tomd_datasets.dataset import schema
+
+
+def _types(obj):
+    if isinstance(obj, dict):
+        if "_type" in obj:
+            yield obj["_type"]
+        for v in obj.values():
+            yield from _types(v)
+
+
+@pytest.mark.parametrize("config", schema.CONFIGS)
+def test_features_readable_by_datasets_3(config):
+    # datasets >= 4 writes list features as "List", which 3.x cannot read
+    feats = schema.features(config).to_dict()
+    assert set(_types(feats)) <= {"Value", "Image", "ClassLabel"}
+    assert json.loads(json.dumps(feats)) == feats
+
+
+def test_columns_documented_and_ordered():
+    ann = list(schema.features(schema.ANNOTATED))
+    seq = list(schema.features(schema.SEQUENCES))
+    assert set(seq) - set(ann) == {schema.RIGHT, schema.RIGHT_TIMESTAMP}
+    assert set(seq) == set(schema.COLUMNS)
+    assert schema.features(schema.ANNOTATED)[schema.ILLUMINATION].names == ["low", "medium", "high"]
+
+
+def test_paths_and_names():
+    assert schema.shard_path("annotated", "train", 2, 10) == (
+        "data/annotated/train-00002-of-00010.parquet"
+    )
+    assert schema.group_glob("annotated", "test") == "data/annotated/test-*.parquet"
+    assert schema.split_name("TOMD_06-14-24 part1") == "TOMD_06_14_24_part1"
+    assert schema.parse_version("1.0") == (1, 0)
+    with pytest.raises(ValueError, match="1.0"):
+        schema.parse_version("v1")
+    with pytest.raises(ValueError, match="unknown config"):
+        schema.features("nope")

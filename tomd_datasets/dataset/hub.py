@@ -1,0 +1,133 @@
+"""``tomd push`` and downloads: a converted repository to and from the Hugging Face Hub.
+
+The Hub side is plain ``huggingface_hub``: ``create_repo`` (dataset type) and
+``upload_folder`` of the card, ``tomd_info.json`` and ``data/``; stale shards of
+an earlier upload are deleted in the same commit, so the repository always
+matches one conversion. ``HF_ENDPOINT`` / ``HF_TOKEN`` are honoured as usual.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from tomd_datasets.dataset import schema
+from tomd_datasets.dataset._errors import RepoIdError, RepositoryNotFoundError
+from tomd_datasets.errors import DatasetError
+
+__all__ = ["REPO_ID", "check_repo_id", "download", "push"]
+
+#: ``ORG/NAME`` as the Hub accepts it: letters, digits, ``-``, ``_``, ``.``;
+#: no leading/trailing ``-``/``.``, no ``--`` or ``..``; at most 96 characters.
+REPO_ID = re.compile(
+    r"^(?!.*(?:--|\.\.))[A-Za-z0-9](?:[\w.-]*[A-Za-z0-9])?/[A-Za-z0-9_](?:[\w.-]*[\w])?$"
+)
+
+
+def check_repo_id(repo_id: str) -> str:
+    """Return ``repo_id`` if it is ``ORG/NAME``.
+
+    Raises:
+        RepoIdError: naming what is wrong with it.
+    """
+    if repo_id.count("/") != 1:
+        raise RepoIdError(
+            f"repository id {repo_id!r} must be ORG/NAME (one slash), e.g. my-lab/tomd"
+        )
+    if len(repo_id) > 96 or not REPO_ID.match(repo_id):
+        raise RepoIdError(
+            f"repository id {repo_id!r} is not a valid ORG/NAME: use letters, digits, '-', '_' "
+            "and '.', starting and ending with a letter or digit, at most 96 characters"
+        )
+    return repo_id
+
+
+def _check_local(folder: Path) -> None:
+    from tomd_datasets.dataset.loading import check_format_version, read_info
+
+    if not folder.is_dir():
+        raise RepositoryNotFoundError(f"{folder}: no such folder")
+    info = read_info(folder)
+    check_format_version(info, str(folder))
+    if not (folder / schema.CARD_FILE).is_file():
+        raise RepositoryNotFoundError(
+            f"{folder}: no {schema.CARD_FILE}: the conversion did not finish; rerun tomd convert"
+        )
+    missing = [rel for rel in info.get("files", {}) if not (folder / rel).is_file()]
+    if missing:
+        raise DatasetError(f"{folder}: {len(missing)} data files are missing, e.g. {missing[0]}")
+
+
+def push(
+    folder: str | Path,
+    repo_id: str,
+    *,
+    revision: str | None = None,
+    private: bool = False,
+    token: str | None = None,
+    commit_message: str | None = None,
+) -> str:
+    """Upload a converted repository folder to the Hub as dataset ``repo_id``.
+
+    Returns:
+        The commit id on the Hub.
+
+    Raises:
+        RepoIdError: ``repo_id`` is not ``ORG/NAME``.
+        RepositoryNotFoundError: ``folder`` is not a complete conversion.
+        FormatVersionError: ``folder`` is in a format this release cannot read.
+        DatasetError: the Hub refused the upload (the Hub's message included).
+    """
+    from huggingface_hub import HfApi
+    from huggingface_hub.errors import HfHubHTTPError
+
+    check_repo_id(repo_id)
+    root = Path(folder)
+    _check_local(root)
+    api = HfApi(token=token)
+    try:
+        api.create_repo(repo_id, repo_type="dataset", private=private, exist_ok=True)
+        info = api.upload_folder(
+            folder_path=str(root),
+            repo_id=repo_id,
+            repo_type="dataset",
+            revision=revision,
+            allow_patterns=[schema.CARD_FILE, schema.INFO_FILE, f"{schema.DATA_DIR}/**"],
+            ignore_patterns=[f"{schema.WORK_DIR}/**"],
+            # shards of an earlier conversion would otherwise linger beside the new ones
+            delete_patterns=[f"{schema.DATA_DIR}/**"],
+            commit_message=commit_message or f"TOMD format {schema.FORMAT_VERSION} (tomd push)",
+        )
+    except HfHubHTTPError as err:
+        raise DatasetError(f"upload of {root} to {repo_id} failed: {err}") from err
+    return str(info.oid)
+
+
+def download(
+    repo_id: str,
+    local_dir: str | Path | None = None,
+    *,
+    revision: str | None = None,
+    token: str | None = None,
+) -> Path:
+    """Download a dataset repository (``snapshot_download``) and return its folder.
+
+    Raises:
+        RepoIdError: ``repo_id`` is not ``ORG/NAME``.
+        RepositoryNotFoundError: the Hub has no such dataset.
+    """
+    from huggingface_hub import snapshot_download
+    from huggingface_hub.errors import RepositoryNotFoundError as HubMissing
+
+    check_repo_id(repo_id)
+    try:
+        path = snapshot_download(
+            repo_id,
+            repo_type="dataset",
+            revision=revision,
+            local_dir=None if local_dir is None else str(local_dir),
+            token=token,
+        )
+    except HubMissing as err:
+        raise RepositoryNotFoundError(f"{repo_id}: no such dataset repository on the Hub") from err
+    return Path(path)

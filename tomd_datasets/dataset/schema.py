@@ -1,0 +1,270 @@
+"""The on-disk format of a converted TOMD repository, defined once.
+
+Everything a writer, a reader or a validator needs to agree on lives here:
+the format version and its compatibility rule, the file layout (path
+templates), the configs and splits, the column names, their encodings, and
+the ``datasets`` features. Nothing here imports ``datasets`` or ``pyarrow`` at
+module level; :func:`features` does, when called.
+
+Layout of a repository (``DIR`` is what ``tomd convert --out`` writes and what
+``tomd push`` uploads)::
+
+    DIR/README.md                                  the dataset card (YAML + prose)
+    DIR/tomd_info.json                             format version, settings, accounting,
+                                                   split sizes, sha256 of every data file
+    DIR/data/<config>/<group>-00000-of-00004.parquet
+
+A *group* is a set of rows stored together; a split is one or more groups.
+For the annotated configs the test split is the union of ``test_low``,
+``test_medium``, ``test_high`` (and ``test_unknown`` for frames without lux),
+so the lux splits are stored once and ``test`` lists their files.
+
+Version policy: ``FORMAT_VERSION`` is ``MAJOR.MINOR``. A minor bump only adds
+(optional columns, metadata keys); any reader of the same major reads it. A
+major bump changes a column, an encoding or the layout; readers refuse other
+majors, and the message names the package release to install, taken from the
+repository's own ``tomd_info.json`` (``requires``) when it is newer than us.
+"""
+
+from __future__ import annotations
+
+import re
+from typing import TYPE_CHECKING, Any, Final
+
+if TYPE_CHECKING:
+    import datasets
+
+__all__ = [
+    "ANNOTATED",
+    "ANNOTATED_BY_SEQUENCE",
+    "CALIBRATION",
+    "CARD_FILE",
+    "CMD_VEL",
+    "COLUMNS",
+    "CONFIGS",
+    "DATA_DIR",
+    "DEFAULT_CONFIG",
+    "DENSE_DEPTH",
+    "DEPTH_SCALE",
+    "FORMAT_MAJOR",
+    "FORMAT_VERSION",
+    "FRAME_INDEX",
+    "GNSS",
+    "ILLUMINATION",
+    "ILLUMINATION_NAMES",
+    "IMAGE_COLUMNS",
+    "IMU",
+    "INFO_FILE",
+    "LEFT",
+    "LEFT_TIMESTAMP",
+    "LUX",
+    "MASK",
+    "PARQUET_METADATA_KEY",
+    "REQUIRES",
+    "RIGHT",
+    "RIGHT_TIMESTAMP",
+    "ROW_GROUP_MAX_BYTES",
+    "ROW_GROUP_MAX_ROWS",
+    "SEQUENCE",
+    "SEQUENCES",
+    "SHARD_MAX_BYTES",
+    "SPARSE_DEPTH",
+    "SPLITS",
+    "TEST",
+    "TEST_GROUPS",
+    "TEST_UNKNOWN",
+    "TIMESTAMP",
+    "TRAIN",
+    "VALIDATION",
+    "WORK_DIR",
+    "features",
+    "group_glob",
+    "parse_version",
+    "shard_path",
+    "split_name",
+]
+
+# -- version -----------------------------------------------------------------------------
+
+#: The format this package writes (``MAJOR.MINOR``, see the module docstring).
+FORMAT_VERSION: Final = "1.0"
+FORMAT_MAJOR: Final = 1
+#: The package requirement that reads :data:`FORMAT_VERSION` (recorded in every repository).
+REQUIRES: Final = "tomd-datasets>=0.1"
+
+
+def parse_version(text: str) -> tuple[int, int]:
+    """``"1.0"`` → ``(1, 0)``; raises ``ValueError`` on anything else."""
+    m = re.fullmatch(r"(\d+)\.(\d+)", str(text).strip())
+    if not m:
+        raise ValueError(f"format version must look like 1.0, got {text!r}")
+    return int(m.group(1)), int(m.group(2))
+
+
+# -- layout ------------------------------------------------------------------------------
+
+CARD_FILE: Final = "README.md"
+INFO_FILE: Final = "tomd_info.json"
+DATA_DIR: Final = "data"
+#: Scratch space of a conversion inside DIR. Hidden (leading dot), so that
+#: ``datasets`` never picks up its files when it infers data files from DIR.
+WORK_DIR: Final = ".tomd-work"
+#: Key of the Parquet schema metadata that holds format version, config and group.
+PARQUET_METADATA_KEY: Final = "tomd"
+
+
+def shard_path(config: str, group: str, index: int, count: int) -> str:
+    """Repository-relative path of one Parquet shard (POSIX separators)."""
+    return f"{DATA_DIR}/{config}/{group}-{index:05d}-of-{count:05d}.parquet"
+
+
+def group_glob(config: str, group: str) -> str:
+    """The ``data_files`` pattern of one group (matches only that group's shards)."""
+    return f"{DATA_DIR}/{config}/{group}-*.parquet"
+
+
+# -- sizing ------------------------------------------------------------------------------
+
+#: Largest Parquet file (bytes, on disk): the Hub's and streaming readers' comfort zone.
+SHARD_MAX_BYTES: Final = 500 * 1024 * 1024
+#: Row groups are capped by rows and by bytes: a full-size row is several MB of
+#: PNGs, and streaming readers / the Hub viewer hold a whole row group in memory.
+ROW_GROUP_MAX_ROWS: Final = 32
+ROW_GROUP_MAX_BYTES: Final = 64 * 1024 * 1024
+#: A split is cut into at least this many files when it has rows enough
+#: (``MIN_ROWS_PER_SHARD`` each), so several DataLoader workers get work.
+MIN_SHARDS: Final = 8
+MIN_ROWS_PER_SHARD: Final = 16
+
+# -- configs and splits ------------------------------------------------------------------
+
+ANNOTATED: Final = "annotated"
+ANNOTATED_BY_SEQUENCE: Final = "annotated_by_sequence"
+SEQUENCES: Final = "sequences"
+DEFAULT_CONFIG: Final = ANNOTATED
+CONFIGS: Final = (ANNOTATED, ANNOTATED_BY_SEQUENCE, SEQUENCES)
+
+TRAIN: Final = "train"
+VALIDATION: Final = "validation"
+TEST: Final = "test"
+SPLITS: Final = (TRAIN, VALIDATION, TEST)
+#: The illumination levels, in ClassLabel order (lux: low < 100 ≤ medium ≤ 10 000 < high).
+ILLUMINATION_NAMES: Final = ("low", "medium", "high")
+#: test frames by illumination level: split name per level.
+TEST_GROUPS: Final = {name: f"test_{name}" for name in ILLUMINATION_NAMES}
+#: test frames without a lux reading: part of ``test``, of no lux split.
+TEST_UNKNOWN: Final = "test_unknown"
+
+
+def split_name(sequence: str) -> str:
+    """A sequence name as a ``datasets`` split name (``\\w+``; other characters → ``_``)."""
+    out = re.sub(r"\W", "_", sequence)
+    return out or "_"
+
+
+# -- columns -----------------------------------------------------------------------------
+
+SEQUENCE: Final = "sequence"
+FRAME_INDEX: Final = "frame_index"
+TIMESTAMP: Final = "timestamp_ns"
+LEFT_TIMESTAMP: Final = "left_timestamp_ns"
+RIGHT_TIMESTAMP: Final = "right_timestamp_ns"
+LEFT: Final = "left"
+RIGHT: Final = "right"
+SPARSE_DEPTH: Final = "sparse_depth"
+DENSE_DEPTH: Final = "dense_depth"
+MASK: Final = "mask"
+LUX: Final = "lux"
+ILLUMINATION: Final = "illumination"
+GNSS: Final = "gnss"
+IMU: Final = "imu"
+CMD_VEL: Final = "cmd_vel"
+CALIBRATION: Final = "calibration"
+
+#: Depth PNGs hold ``round(metres × DEPTH_SCALE)`` as uint16, 0 = no depth (the
+#: KITTI / ORFD convention): steps of 1/256 m, up to 255.99 m.
+DEPTH_SCALE: Final = 256.0
+
+#: Columns stored as PNG bytes in an ``Image`` feature.
+IMAGE_COLUMNS: Final = (LEFT, RIGHT, SPARSE_DEPTH, DENSE_DEPTH, MASK)
+
+#: Column → what it holds (units, encoding); the card's column table comes from here.
+COLUMNS: Final[dict[str, str]] = {
+    SEQUENCE: "sequence (recording) name",
+    FRAME_INDEX: "index of the LiDAR sweep in its sequence, from 0, dropped sweeps counted",
+    TIMESTAMP: "LiDAR sweep time, integer ns since the Unix epoch (the frame clock)",
+    LEFT_TIMESTAMP: "time of the matched left image, ns",
+    RIGHT_TIMESTAMP: "time of the matched right image, ns (null when none)",
+    LEFT: "left rectified image, RGB, lossless PNG",
+    RIGHT: "right rectified image, RGB, lossless PNG (sequences config; null when none)",
+    SPARSE_DEPTH: "D_s: LiDAR projected into the left image; uint16 PNG, metres x 256, 0 = none",
+    DENSE_DEPTH: "D_d: D_s completed by IP_Basic; uint16 PNG, metres x 256, 0 = none",
+    MASK: "traversability: 8-bit PNG, 1 = traversable, 0 = not (null when unlabelled)",
+    LUX: "illuminance at the frame time, lux (null when the lux meter had no reading)",
+    ILLUMINATION: "low (< 100 lx) / medium (100-10 000 lx) / high (> 10 000 lx); -1: lux unknown",
+    GNSS: "NavSatFix nearest in time: lat/lon (deg), alt (m), status, ENU covariance (m^2)",
+    IMU: "IMU at the frame time: orientation quaternion, angular velocity (rad/s), "
+    "linear acceleration (m/s^2)",
+    CMD_VEL: "last teleop command: linear (m/s) and angular (rad/s) velocity",
+    CALIBRATION: "the LiDAR->camera calibration used for D_s, as JSON "
+    "(R, t in m, K in px for the stored image size)",
+}
+
+_COV = ("ee", "en", "eu", "ne", "nn", "nu", "ue", "un", "uu")
+
+
+def features(config: str) -> datasets.Features:
+    """The ``datasets.Features`` of one config.
+
+    Only scalar ``Value``, ``Image``, ``ClassLabel`` and nested structs are
+    used: ``datasets`` 4+ writes list features as ``List``, a type 3.x does not
+    know, and 3.6 must be able to read these repositories.
+
+    Raises:
+        ValueError: ``config`` is not one of :data:`CONFIGS`.
+    """
+    import datasets as ds
+
+    if config not in CONFIGS:
+        raise ValueError(f"unknown config {config!r}; configs are {', '.join(CONFIGS)}")
+    f64 = ds.Value("float64")
+    xyz = {a: f64 for a in "xyz"}
+    cols: dict[str, Any] = {
+        SEQUENCE: ds.Value("string"),
+        FRAME_INDEX: ds.Value("int32"),
+        TIMESTAMP: ds.Value("int64"),
+        LEFT_TIMESTAMP: ds.Value("int64"),
+        LEFT: ds.Image(),
+    }
+    if config == SEQUENCES:
+        cols[RIGHT_TIMESTAMP] = ds.Value("int64")
+        cols[RIGHT] = ds.Image()
+    cols.update(
+        {
+            SPARSE_DEPTH: ds.Image(),
+            DENSE_DEPTH: ds.Image(),
+            MASK: ds.Image(),
+            LUX: ds.Value("float32"),
+            ILLUMINATION: ds.ClassLabel(names=list(ILLUMINATION_NAMES)),
+            GNSS: {
+                "latitude": f64,
+                "longitude": f64,
+                "altitude": f64,
+                "status": ds.Value("int8"),
+                "covariance_type": ds.Value("uint8"),
+                "covariance": {c: f64 for c in _COV},
+            },
+            IMU: {
+                "orientation": {a: f64 for a in "xyzw"},
+                "angular_velocity": dict(xyz),
+                "linear_acceleration": dict(xyz),
+            },
+            CMD_VEL: {"linear": dict(xyz), "angular": dict(xyz)},
+            CALIBRATION: ds.Value("string"),
+        }
+    )
+    return ds.Features(cols)
+
+
+#: Order of the 3×3 covariance entries stored under ``gnss.covariance`` (row-major ENU).
+GNSS_COVARIANCE_KEYS: Final = _COV
