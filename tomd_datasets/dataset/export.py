@@ -569,11 +569,9 @@ def _writer_options(schema_: pa.Schema) -> dict[str, Any]:
 
 
 def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+    from tomd_datasets._io import sha256_file
+
+    return sha256_file(path)
 
 
 def _write_group(

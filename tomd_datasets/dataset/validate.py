@@ -139,13 +139,9 @@ def _check_accounting(info: dict[str, Any], rep: ValidationReport) -> None:
 
 
 def _sha256(path: Path) -> str:
-    import hashlib
+    from tomd_datasets._io import sha256_file
 
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+    return sha256_file(path)
 
 
 def _check_rows(
