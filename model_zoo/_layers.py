@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import copy
+
 import torch
 from torch import Tensor, nn
 
-__all__ = ["ConvBNReLU", "DropPath"]
+__all__ = ["ConvBNReLU", "DropPath", "InputBatchNorm", "split_batchnorms"]
 
 
 class ConvBNReLU(nn.Sequential):
@@ -39,3 +41,42 @@ class DropPath(nn.Module):
 
     def extra_repr(self) -> str:
         return f"p={self.p}"
+
+
+class InputBatchNorm(nn.Module):
+    """One batch-norm layer per input in front of shared convolutions.
+
+    A backbone shared by two inputs as different as RGB and rgD would otherwise
+    average both inputs' statistics into one set of running means, which fits
+    neither in eval mode. The convolutions stay shared; ``active`` (set by the
+    owner before each pass) selects which input's normalisation runs.
+
+    Args:
+        norm: the layer to copy (its weights and running statistics seed every copy).
+        num_inputs: how many copies.
+    """
+
+    def __init__(self, norm: nn.Module, num_inputs: int) -> None:
+        super().__init__()
+        self.norms = nn.ModuleList([copy.deepcopy(norm) for _ in range(num_inputs)])
+        self.active = 0
+
+    def forward(self, x: Tensor) -> Tensor:
+        """``(B, C, H, W)`` → same shape, normalised by input ``active``'s layer."""
+        out: Tensor = self.norms[self.active](x)
+        return out
+
+
+def split_batchnorms(module: nn.Module, num_inputs: int) -> list[InputBatchNorm]:
+    """Replace every batch-norm layer below ``module`` by an :class:`InputBatchNorm`.
+
+    Returns the new layers, in module order, so the owner can switch them.
+    """
+    out: list[InputBatchNorm] = []
+    for parent in list(module.modules()):
+        for name, child in list(parent.named_children()):
+            if isinstance(child, nn.modules.batchnorm._BatchNorm):
+                wrapped = InputBatchNorm(child, num_inputs)
+                setattr(parent, name, wrapped)
+                out.append(wrapped)
+    return out

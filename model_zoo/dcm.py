@@ -14,6 +14,14 @@ Architecture (TOMD paper, section IV-A; DMNet, He et al., ICCV 2019)::
   dilated 2/4, the parameter shapes of DRN-A-50). One backbone, shared by both
   inputs (the paper's "shared backbone"); when both inputs are the same key
   (the single-input rows of Table IV) it runs once and F2 = F1.
+* **Batch norm in the shared backbone** (``backbone_norm``): with two
+  different inputs the convolutions are shared but each input has its own
+  batch-norm layers (``per_input``, the default; as in CEN, Wang et al.,
+  NeurIPS 2020). One shared set (``shared``) averages RGB and rgD statistics
+  into running means that fit neither: on the demo's synthetic TOMD the mixed
+  RGB + rgD_d model trained to the same loss as RGB-only but scored IoU 0.00 in
+  eval mode, and 0.74 with per-input normalisation. The paper does not say
+  which it used; ``shared`` remains available to reproduce either reading.
 * **Inputs with 1 channel** (D_s, D_d) reach the 3-channel backbone through a
   per-input 1×1 convolution 1 → 3 (no bias) whose weights start at 1: it feeds
   (D, D, D) to the RGB stem, which equals timm's ``in_chans=1`` adaptation of a
@@ -43,7 +51,7 @@ from torch import Tensor, nn
 from tomd_datasets.errors import ModelError
 
 from ._inputs import INPUTS
-from ._layers import ConvBNReLU
+from ._layers import ConvBNReLU, InputBatchNorm, split_batchnorms
 from ._registry import ModelSpec, register_architecture, register_model
 from .hub import HubModel
 
@@ -220,6 +228,9 @@ class DynamicFusionNet(HubModel):
         num_classes: output classes (2: non-traversable, traversable).
         backbone_pretrained: load timm's ImageNet weights into the backbone
             (downloads; never needed when loading saved weights).
+        backbone_norm: ``per_input`` (default): shared convolutions, one set of
+            batch-norm layers per input when the two inputs differ; ``shared``:
+            one set for both (see the module docstring for why not).
         max_depth_m: depth clip/scale used by ``preprocess``, metres.
         model_name: registry name, recorded in config.json.
 
@@ -241,10 +252,13 @@ class DynamicFusionNet(HubModel):
         dropout: float = 0.1,
         num_classes: int = 2,
         backbone_pretrained: bool = False,
+        backbone_norm: str = "per_input",
         max_depth_m: float = 100.0,
         model_name: str | None = None,
     ) -> None:
         super().__init__()
+        if backbone_norm not in ("per_input", "shared"):
+            raise ModelError(f"backbone_norm must be per_input or shared, not {backbone_norm!r}")
         for key in (input1, input2):
             if key not in INPUTS or INPUTS[key].channels == 0:
                 raise ModelError(f"{key!r} is not an image-like input of the vocabulary")
@@ -259,6 +273,7 @@ class DynamicFusionNet(HubModel):
         self.dropout_rate = dropout
         self.num_classes = num_classes
         self.backbone_pretrained = backbone_pretrained
+        self.backbone_norm = backbone_norm
         self.max_depth_m = max_depth_m
         self.model_name = model_name
 
@@ -275,6 +290,10 @@ class DynamicFusionNet(HubModel):
         except (RuntimeError, ValueError, TypeError, OSError) as err:
             raise ModelError(f"cannot build timm backbone {backbone!r}: {err}") from err
         self.backbone: nn.Module = backbone_net
+        two_inputs = input1 != input2
+        self._input_norms: list[InputBatchNorm] = (
+            split_batchnorms(backbone_net, 2) if two_inputs and backbone_norm == "per_input" else []
+        )
         in_channels = int(backbone_net.feature_info.channels()[-1])
         self.adapters = nn.ModuleDict(
             {key: _input_adapter() for key in self.required_inputs if INPUTS[key].channels == 1}
@@ -300,6 +319,7 @@ class DynamicFusionNet(HubModel):
             "dropout": self.dropout_rate,
             "num_classes": self.num_classes,
             "backbone_pretrained": self.backbone_pretrained,
+            "backbone_norm": self.backbone_norm,
             "max_depth_m": self.max_depth_m,
             "model_name": self.model_name,
         }
@@ -308,6 +328,9 @@ class DynamicFusionNet(HubModel):
         """Backbone features of one normalised input: ``(B, C_in, H, W)`` → ``(B, c, H/8, W/8)``."""
         if key in self.adapters:
             x = self.adapters[key](x)
+        active = 0 if key == self.input1 else 1
+        for norm in self._input_norms:
+            norm.active = active
         features: list[Tensor] = self.backbone(x)
         return features[-1]
 

@@ -313,6 +313,13 @@ def _resolve_file(
             raise PretrainedNotFoundError(f"{source!r} has no {filename}")
         return path
     _check_source(source)
+    from tomd_datasets.dataset._errors import RepoIdError
+    from tomd_datasets.dataset.hub import check_revision
+
+    try:
+        check_revision(revision)
+    except RepoIdError as err:
+        raise PretrainedError(f"{source!r}: {err}") from err
     try:
         return hf_hub_download(
             repo_id=source,

@@ -11,6 +11,7 @@ import argparse
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 from tomd_datasets.errors import ConfigError, TomdError
 
@@ -277,49 +278,191 @@ def _demo_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
         "demo",
         help="the whole pipeline on a small synthetic TOMD (start here)",
         description="Synthesise a small mini-TOMD (bags and released layout) into OUT, "
-        "inspect every sequence through both reader paths, convert the bags into a "
-        "Hub-ready dataset repository (OUT/tomd) and load it back with "
-        "datasets.load_dataset.",
+        "convert the bags into a Hub-ready dataset repository (OUT/tomd), train the "
+        "RGB-only model and the mixed RGB + rgD_d fusion model (tiny variants, small "
+        "resolution), evaluate both per illumination level on the test split, print the "
+        "leaderboard (Table IV) and write the pictures. ~3 minutes on 2 idle CPU cores. "
+        "Outputs: OUT/models/<name> (save_pretrained), OUT/results/<name>.json, "
+        "OUT/leaderboard/ (Markdown + CSV), OUT/figures/*.png.",
     )
     p.add_argument(
         "out", nargs="?", type=Path, default=Path("tomd-demo"), help="default ./tomd-demo"
     )
-    p.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
+    p.add_argument("--seed", type=int, default=0, help="world and training seed (default 0)")
+    p.add_argument(
+        "--size",
+        type=lambda s: _size(s, "--size"),
+        default=(160, 96),
+        metavar="WxH",
+        help="training / model input resolution (default 160x96; scoring is at 320x180)",
+    )
+    p.add_argument("--epochs", type=int, default=_DEMO_EPOCHS, help=f"default {_DEMO_EPOCHS}")
+    p.add_argument("--batch-size", type=int, default=8, help="default 8")
+    p.add_argument("--lr", type=float, default=0.01, help="default 0.01 (tiny models from scratch)")
+    p.add_argument("--duration", type=float, help="seconds per sequence (default 10)")
+    p.add_argument(
+        "--image-size",
+        type=lambda s: _size(s, "--image-size"),
+        metavar="WxH",
+        help="synthetic camera resolution (default 320x180)",
+    )
+    p.add_argument(
+        "--models",
+        type=lambda s: tuple(m.strip() for m in s.split(",") if m.strip()),
+        default=_DEMO_MODELS,
+        metavar="A,B,...",
+        help=f"registry names to train and compare (default {','.join(_DEMO_MODELS)})",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_demo)
 
 
+#: Demo training length: enough for both tiny models to converge on 240 frames.
+_DEMO_EPOCHS = 10
+_DEMO_MODELS = ("dmf_none_rgb_rgb", "dmf_mixed_rgb_rgdd")
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
+    import time
+    from dataclasses import replace
+
     from tomd_datasets.dataset import ConvertOptions, convert
-    from tomd_datasets.inspection import inspect_source
-    from tomd_datasets.sources import discover_sources
     from tomd_datasets.synth.world import SynthConfig
     from tomd_datasets.synth.writers import SynthOptions, write_synth
 
-    cfg = SynthConfig(seed=args.seed)
+    t0 = time.perf_counter()
     out: Path = args.out
-    print(f"[1/4] synthesising {cfg.sequences} sequences into {out}")
-    write_synth(out, cfg, SynthOptions(overwrite=True), progress=not args.quiet)
-    print("[2/4] reading them back (bags, then the released layout)")
-    for sub in ("bags", "TOMD"):
-        for spec in discover_sources([out / sub]):
-            print(inspect_source(spec, progress=False).render())
+    try:
+        from model_zoo.benchmark import TrainConfig, evaluate_model, train, write_result
+        from model_zoo.benchmark.cli import format_result
+        from model_zoo.benchmark.leaderboard import Leaderboard, load_results
+    except ImportError as err:
+        raise ConfigError(
+            f"the training part of the demo needs the models extra ({err}): "
+            "pip install 'tomd-datasets[models]'"
+        ) from err
+    import model_zoo
+
+    for name in args.models:
+        model_zoo.get_model_spec(name)  # unknown names fail before any work
+    cfg = SynthConfig(seed=args.seed)
+    if args.duration is not None:
+        cfg = replace(cfg, duration_s=args.duration)
+    if args.image_size is not None:
+        cfg = replace(cfg, image_size=args.image_size)
+    cfg = cfg.validated()
+    steps = 3 + len(args.models)
+    print(f"[1/{steps}] synthesising {cfg.sequences} sequences x {cfg.duration_s:g} s into {out}")
+    for s in write_synth(out, cfg, SynthOptions(overwrite=True), progress=not args.quiet):
+        lux = f"lux {s.lux_min:.1f}..{s.lux_max:.1f}"
+        print(f"  {s.name}: {s.lidar_frames} frames, {s.masks} masks, {lux}")
     repo = out / "tomd"
-    print(f"[3/4] converting the bags into a dataset repository at {repo}")
+    print(f"[2/{steps}] converting the bags into a dataset repository at {repo}")
     result = convert([out / "bags"], repo, ConvertOptions(overwrite=True, progress=not args.quiet))
-    print(result.summary())
-    print("[4/4] loading it with datasets.load_dataset")
+    print("  " + result.summary().replace("\n", "\n  "))
     import datasets
 
     if args.quiet:
         datasets.disable_progress_bars()
-
-    for config in ("annotated", "sequences"):
-        ds = datasets.load_dataset(str(repo), config)
-        sizes = ", ".join(f"{name} {len(split)}" for name, split in ds.items())
-        print(f"  load_dataset({str(repo)!r}, {config!r}): {sizes}")
-    print(f"done: the synthetic TOMD is in {out}, its dataset repository in {repo}")
+    results: list[Path] = []
+    for i, name in enumerate(args.models):
+        print(
+            f"[{3 + i}/{steps}] training {name} (tiny) at {args.size[0]}x{args.size[1]}, "
+            f"{args.epochs} epochs, then evaluating it on the test split"
+        )
+        run = train(
+            TrainConfig(
+                model=name,
+                data=str(repo),
+                out=out / "runs" / name,
+                size=args.size,
+                tiny=True,
+                epochs=args.epochs,
+                batch_size=args.batch_size,
+                lr=args.lr,
+                seed=args.seed,
+                progress=not args.quiet,
+            )
+        )
+        run.model.save_pretrained(out / "models" / name)
+        print(
+            f"  {run.steps} steps in {run.seconds:.0f} s, loss {run.losses[0]:.3f} -> "
+            f"{run.losses[-1]:.3f}; saved to {out / 'models' / name}"
+        )
+        res = evaluate_model(
+            run.model,
+            str(repo),
+            input_size=args.size,
+            weights=str(out / "models" / name),
+            save_predictions=out / "predictions" / name,
+            progress=not args.quiet,
+        )
+        print("  " + format_result(res).replace("\n", "\n  "))
+        results.append(write_result(res, out / "results" / f"{name}.json"))
+    print(f"[{steps}/{steps}] leaderboard and figures")
+    board = Leaderboard(load_results(results))
+    board.write(out / "leaderboard")
+    print(board.table4())
+    print()
+    print(board.table3())
+    figures = _demo_figures(out, repo, results)
+    print(f"  figures: {', '.join(str(f) for f in figures)}")
+    took = time.perf_counter() - t0
+    print(f"done in {took:.0f} s: data in {out}, leaderboard in {out / 'leaderboard'}")
     return 0
+
+
+def _demo_figures(out: Path, repo: Path, results: list[Path]) -> list[Path]:
+    """Overlays (one test frame per level), LiDAR on the image, lux over time, IoU vs lux."""
+    import datasets
+    import numpy as np
+
+    from model_zoo.benchmark import figures, read_result
+    from tomd_datasets.dataset import load
+    from tomd_datasets.labels import load_mask
+
+    figdir = out / "figures"
+    loaded = [read_result(p) for p in results]
+    test = load(str(repo), "annotated", split="test", modalities=("rgb", "sparse_depth"))
+    picks: dict[int, int] = {}
+    for i in range(len(test)):
+        picks.setdefault(int(test[i]["illumination"]), i)
+    rows: list[dict[str, Any]] = []
+    preds: dict[str, list[Any]] = {r["submission"]["name"]: [] for r in loaded}
+    for level in sorted(picks):
+        row = test[picks[level]]
+        rgb = row["rgb"].numpy().transpose(1, 2, 0)
+        name = ("low", "medium", "high")[level] if 0 <= level < 3 else "unknown"
+        rows.append(
+            {
+                "rgb": rgb,
+                "mask": row["mask"].numpy(),
+                "title": f"{name}, {float(row['lux']):.0f} lx",
+            }
+        )
+        for r in loaded:
+            model = r["submission"]["name"]
+            path = out / "predictions" / model / row["sequence"] / f"{row['timestamp_ns']}.png"
+            preds[model].append(load_mask(path))
+    made = [figures.prediction_overlays(figdir / "predictions.png", rows, preds)]
+    first = test[0]
+    made.append(
+        figures.lidar_overlay(
+            figdir / "lidar_on_image.png",
+            first["rgb"].numpy().transpose(1, 2, 0),
+            first["sparse_depth"].numpy()[0],
+        )
+    )
+    seqs = datasets.load_dataset(str(repo), "sequences")
+    series = {}
+    for name, split in seqs.items():
+        cols = split.select_columns(["timestamp_ns", "lux"])
+        t = np.asarray(cols["timestamp_ns"], dtype=np.int64)
+        lux = np.asarray([np.nan if v is None else v for v in cols["lux"]], dtype=np.float64)
+        series[name] = ((t - t.min()) / 1e9, lux)
+    made.append(figures.lux_over_time(figdir / "lux_over_time.png", series))
+    made.append(figures.iou_vs_lux(figdir / "iou_vs_lux.png", loaded))
+    return made
 
 
 # -- entry point ------------------------------------------------------------------------
@@ -331,11 +474,31 @@ def _dataset_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     add_parsers(sub)
 
 
+def _benchmark_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    import importlib.util
+
+    if importlib.util.find_spec("torch") is None:
+        for verb in ("train", "evaluate", "leaderboard"):
+            p = sub.add_parser(
+                verb, help="(needs the models extra: pip install tomd-datasets[models])"
+            )
+            p.set_defaults(func=_needs_models)
+        return
+    from model_zoo.benchmark.cli import add_parsers
+
+    add_parsers(sub)
+
+
+def _needs_models(args: argparse.Namespace) -> int:
+    raise ConfigError(f"tomd {args.verb} needs torch: pip install 'tomd-datasets[models]'")
+
+
 _PARSERS: list[Callable[[argparse._SubParsersAction[argparse.ArgumentParser]], None]] = [
     _demo_parser,
     _synth_parser,
     _inspect_parser,
     _dataset_parsers,
+    _benchmark_parsers,
     _salvage_parser,
 ]
 

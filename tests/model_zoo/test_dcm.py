@@ -166,8 +166,18 @@ def test_even_kernel_sizes_in_the_model(tiny_model, make_inputs) -> None:
 def test_paper_configuration_is_drn_a_50_at_output_stride_8(make_inputs) -> None:
     model = model_zoo.create_model("dmf_mixed_rgb_rgdd").eval()
     backbone = model.backbone
-    # ResNet-50 without its classifier: the DRN-A-50 parameter count.
-    assert sum(p.numel() for p in backbone.parameters()) == 23_508_032
+    # ResNet-50 without its classifier: the DRN-A-50 parameter count, counting one
+    # of the two per-input batch-norm copies (the convolutions are shared)
+    from model_zoo._layers import InputBatchNorm
+
+    extra = sum(
+        p.numel()
+        for m in backbone.modules()
+        if isinstance(m, InputBatchNorm)
+        for p in m.norms[1].parameters()
+    )
+    assert extra == 53_120  # ResNet-50's batch-norm weights and biases
+    assert sum(p.numel() for p in backbone.parameters()) - extra == 23_508_032
     assert backbone.layer3[1].conv2.dilation == (2, 2)
     assert backbone.layer4[1].conv2.dilation == (4, 4)
     assert [dcm_.kernel_size for dcm_ in model.head.dcms] == [1, 3, 5, 7]
@@ -179,3 +189,27 @@ def test_paper_configuration_is_drn_a_50_at_output_stride_8(make_inputs) -> None
         f1, _ = model.forward_features(normed)
         assert f1.shape == (1, 2048, 8, 8)
         assert model.forward_normalized(normed).shape == (1, 2, 64, 64)
+
+
+def test_two_inputs_keep_separate_batchnorm_statistics(make_inputs) -> None:
+    """Shared convolutions, per-input BN: eval statistics fit each input, not their mix."""
+    from model_zoo._layers import InputBatchNorm
+
+    TINY = model_zoo.get_model_spec("dmf_mixed_rgb_rgdd").tiny_kwargs
+    model = model_zoo.create_model("dmf_mixed_rgb_rgdd", **TINY)
+    norms = [m for m in model.backbone.modules() if isinstance(m, InputBatchNorm)]
+    assert norms
+    convs = [m for m in model.backbone.modules() if isinstance(m, torch.nn.Conv2d)]
+    assert all(not isinstance(c, InputBatchNorm) for c in convs)
+    model.train()
+    with torch.no_grad():
+        model(make_inputs(("rgb", "rgd_d"), batch=2, height=48, width=48))
+    first = norms[0].norms
+    # one forward in train mode moved each input's running mean by its own batch
+    assert not torch.allclose(first[0].running_mean, first[1].running_mean)
+    shared = model_zoo.create_model("dmf_mixed_rgb_rgdd", backbone_norm="shared", **TINY)
+    assert not [m for m in shared.backbone.modules() if isinstance(m, InputBatchNorm)]
+    single = model_zoo.create_model("dmf_none_rgb_rgb", **TINY)
+    assert not [m for m in single.backbone.modules() if isinstance(m, InputBatchNorm)]
+    with pytest.raises(ModelError, match="backbone_norm"):
+        model_zoo.create_model("dmf_mixed_rgb_rgdd", backbone_norm="group", **TINY)

@@ -1,0 +1,60 @@
+"""Training, evaluation and the leaderboard for TOMD traversable-path segmentation.
+
+Public API::
+
+    train, TrainConfig              tomd train: SGD (paper recipe), checkpoints, resume, DDP
+    evaluate_model                  tomd evaluate --model/--weights: pooled metric + frames/s
+    evaluate_predictions            tomd evaluate --predictions DIR: a submission folder
+    Confusion, METRIC_VERSION       the frozen metric (see model_zoo.benchmark.metrics)
+    render_leaderboard              tomd leaderboard RESULT...: Tables III/IV, ranking
+    figures                         PNG figures (matplotlib)
+
+Importing this package imports torch but not timm, datasets or matplotlib.
+"""
+
+from __future__ import annotations
+
+from ._errors import (
+    BenchmarkError,
+    CheckpointError,
+    ResultFormatError,
+    SubmissionError,
+    TrainingError,
+)
+from .evaluate import (
+    RESULT_VERSION,
+    dataset_identity,
+    evaluate_model,
+    evaluate_predictions,
+    load_model,
+    read_result,
+    write_result,
+)
+from .metrics import METRIC_DEFINITION, METRIC_VERSION, Confusion, confusion, logits_to_classes
+from .train import DistEnv, TrainConfig, TrainResult, augment_sample, poly_lr, train
+
+__all__ = [
+    "METRIC_DEFINITION",
+    "METRIC_VERSION",
+    "RESULT_VERSION",
+    "BenchmarkError",
+    "CheckpointError",
+    "Confusion",
+    "DistEnv",
+    "ResultFormatError",
+    "SubmissionError",
+    "TrainConfig",
+    "TrainResult",
+    "TrainingError",
+    "augment_sample",
+    "confusion",
+    "dataset_identity",
+    "evaluate_model",
+    "evaluate_predictions",
+    "load_model",
+    "logits_to_classes",
+    "poly_lr",
+    "read_result",
+    "train",
+    "write_result",
+]

@@ -1,0 +1,261 @@
+"""The benchmark verbs of ``tomd``: ``train``, ``evaluate``, ``leaderboard``.
+
+:func:`add_parsers` registers them on the main parser's subcommands; each verb's
+``func`` returns the exit status and raises ``TomdError`` subclasses for bad input
+(the main CLI prints them as one line and exits with 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+__all__ = ["add_parsers", "format_result"]
+
+
+def _size_arg(text: str) -> tuple[int, int]:
+    from tomd_datasets import cli as main_cli
+
+    return main_cli._size(text, "--size")
+
+
+def _gain_arg(text: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(x) for x in text.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--gain must look like 0.8:1.25, got {text!r}") from None
+    return lo, hi
+
+
+# -- train ------------------------------------------------------------------------------------
+
+
+def _train_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "train",
+        help="train a registered model on a converted dataset (SGD, checkpoints, resume, DDP)",
+        description="Train MODEL (see model_zoo.list_models()) on a split of a converted TOMD "
+        "repository. Defaults are the paper's: SGD with momentum 0.9, lr 0.001, batch 40, "
+        "plus a poly schedule, weight decay 1e-4, horizontal flips and a brightness gain. "
+        "Writes OUT/checkpoints/last.pt (each epoch and every --checkpoint-every steps), "
+        "OUT/model (save_pretrained: config.json + model.safetensors) and OUT/train_log.json. "
+        "Several GPUs: run the same command under `torchrun --nproc_per_node N` "
+        "(DistributedDataParallel; --batch-size is the global batch).",
+    )
+    p.add_argument("model", help="registry name, e.g. dmf_mixed_rgb_rgdd")
+    p.add_argument("data", help="converted repository (folder or Hub id ORG/NAME)")
+    p.add_argument("--out", type=Path, required=True, help="run folder")
+    p.add_argument("--config", default="annotated", help="dataset config (default annotated)")
+    p.add_argument("--split", default="train", help="split to train on (default train)")
+    p.add_argument(
+        "--size", type=_size_arg, metavar="WxH", help="training resolution (default: stored)"
+    )
+    p.add_argument(
+        "--tiny", action="store_true", help="the model's tiny variant (small backbone; CPU)"
+    )
+    p.add_argument("--epochs", type=int, default=50, help="passes over the split (default 50)")
+    p.add_argument("--max-steps", type=int, help="stop after this many steps in total")
+    p.add_argument("--batch-size", type=int, default=40, help="global batch (default 40)")
+    p.add_argument("--lr", type=float, default=0.001, help="initial learning rate (0.001)")
+    p.add_argument("--momentum", type=float, default=0.9, help="SGD momentum (0.9)")
+    p.add_argument("--weight-decay", type=float, default=1e-4, help="weight decay (1e-4)")
+    p.add_argument("--schedule", choices=["poly", "constant"], default="poly", help="lr schedule")
+    p.add_argument("--no-flip", action="store_true", help="no horizontal flips")
+    p.add_argument(
+        "--gain", type=_gain_arg, default=(0.8, 1.25), metavar="LO:HI", help="RGB gain range"
+    )
+    p.add_argument("--no-gain", action="store_true", help="no brightness augmentation")
+    p.add_argument("--seed", type=int, default=0, help="init, order and augmentation seed")
+    p.add_argument("--workers", type=int, default=0, help="DataLoader workers (default 0)")
+    p.add_argument("--device", help="cpu, cuda, cuda:1 (default: GPU if any)")
+    p.add_argument("--checkpoint-every", type=int, default=0, help="also checkpoint every N steps")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoints/last.pt")
+    p.add_argument("--limit", type=int, help="only the first N frames (smoke tests)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_train)
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from .train import TrainConfig, train
+
+    cfg = TrainConfig(
+        model=args.model,
+        data=args.data,
+        out=args.out,
+        config=args.config,
+        split=args.split,
+        size=args.size,
+        tiny=args.tiny,
+        epochs=args.epochs,
+        max_steps=args.max_steps,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        momentum=args.momentum,
+        weight_decay=args.weight_decay,
+        schedule=args.schedule,
+        hflip=not args.no_flip,
+        gain=None if args.no_gain else args.gain,
+        seed=args.seed,
+        num_workers=args.workers,
+        device=args.device,
+        checkpoint_every=args.checkpoint_every,
+        resume=args.resume,
+        limit=args.limit,
+        progress=not args.quiet,
+    )
+    result = train(cfg)
+    if result.model_dir is not None:
+        last = f"{result.losses[-1]:.4f}" if result.losses else "-"
+        print(
+            f"{args.model}: {result.steps} steps, last loss {last}, {result.seconds:.0f} s; "
+            f"model in {result.model_dir}"
+        )
+    return 0
+
+
+# -- evaluate ---------------------------------------------------------------------------------
+
+
+def _evaluate_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "evaluate",
+        help="score a model or a predictions folder on a split; writes a versioned result",
+        description="One confusion matrix over all pixels of the split at the stored "
+        "resolution (ORFD convention; metric version in the result), overall and per "
+        "illumination level (low < 100 lx, medium, high > 10 klx): accuracy, precision, "
+        "recall, IoU and F1 of the traversable class, and frames/s for a model. Give "
+        "--model and/or --weights (a save_pretrained folder or Hub id), or --predictions "
+        "DIR/<sequence>/<timestamp_ns>.png.",
+    )
+    p.add_argument("data", help="converted repository (folder or Hub id ORG/NAME)")
+    what = p.add_argument_group("what to score")
+    what.add_argument("--model", help="registry name (with --weights: checked against them)")
+    what.add_argument("--weights", help="save_pretrained folder or Hub id ORG/NAME")
+    what.add_argument("--predictions", type=Path, help="folder of predicted masks")
+    what.add_argument("--tiny", action="store_true", help="with --model alone: the tiny variant")
+    p.add_argument("--config", default="annotated", help="dataset config (default annotated)")
+    p.add_argument("--split", default="test", help="split (default test)")
+    p.add_argument(
+        "--size", type=_size_arg, metavar="WxH", help="model input size (default: stored)"
+    )
+    p.add_argument("--batch-size", type=int, default=8, help="frames per forward (default 8)")
+    p.add_argument("--device", help="cpu, cuda, ... (default: GPU if any)")
+    p.add_argument("--workers", type=int, default=0, help="DataLoader workers")
+    p.add_argument("--name", help="submission name in tables (default: model / folder name)")
+    p.add_argument("--out", type=Path, help="result JSON to write")
+    p.add_argument("--save-predictions", type=Path, help="also write the predicted masks here")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_evaluate)
+
+
+def format_result(result: dict[str, Any]) -> str:
+    """A few lines: per level frames, accuracy, precision, recall, IoU, F1 (per cent)."""
+    sub = result.get("submission", {})
+    lines = [
+        f"{sub.get('name')} on {result['dataset']['config']}/{result['dataset']['split']} "
+        f"({result['dataset']['frames']} frames, metric {result['metric']['version']})",
+        f"  {'level':8} {'frames':>6} {'acc':>7} {'prec':>7} {'recall':>7} {'IoU':>7} {'F1':>7}",
+    ]
+    entries = [*result["by_illumination"].items(), ("overall", result["overall"])]
+    for name, e in entries:
+        vals = [
+            "      -" if e.get(m) is None else f"{100 * e[m]:7.2f}"
+            for m in ("accuracy", "precision", "recall", "iou", "f1")
+        ]
+        lines.append(f"  {name:8} {e['frames']:6d} " + " ".join(vals))
+    speed = result.get("speed")
+    if speed:
+        lines.append(
+            f"  {speed['fps']:.1f} frames/s on {speed['device']} (batch {speed['batch_size']})"
+        )
+    return "\n".join(lines)
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from tomd_datasets.errors import ConfigError
+
+    from .evaluate import evaluate_model, evaluate_predictions, load_model, write_result
+
+    if args.predictions is not None and (args.model or args.weights):
+        raise ConfigError("give --predictions, or --model/--weights, not both")
+    if args.predictions is not None:
+        result = evaluate_predictions(
+            args.predictions,
+            args.data,
+            split=args.split,
+            config=args.config,
+            name=args.name,
+            progress=not args.quiet,
+        )
+    else:
+        if not (args.model or args.weights):
+            raise ConfigError("nothing to score: give --model, --weights or --predictions")
+        kwargs: dict[str, Any] = {}
+        if args.tiny and args.model and not args.weights:
+            import model_zoo
+
+            kwargs = dict(model_zoo.get_model_spec(args.model).tiny_kwargs)
+        model = load_model(args.model, args.weights, **kwargs)
+        result = evaluate_model(
+            model,
+            args.data,
+            split=args.split,
+            config=args.config,
+            input_size=args.size,
+            batch_size=args.batch_size,
+            device=args.device,
+            num_workers=args.workers,
+            weights=args.weights,
+            save_predictions=args.save_predictions,
+            progress=not args.quiet,
+        )
+        if args.name:
+            result["submission"]["name"] = args.name
+    print(format_result(result))
+    if args.out is not None:
+        print(f"wrote {write_result(result, args.out)}")
+    return 0
+
+
+# -- leaderboard ------------------------------------------------------------------------------
+
+
+def _leaderboard_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "leaderboard",
+        help="render the paper's Tables III and IV and a ranking from result files",
+        description="Validate every RESULT (format and metric version, split, dataset "
+        "version, frame count, internal consistency; a rejected file is named with the "
+        "reason) and print Table III (model vs model, with FPS), Table IV (per illumination "
+        "level and fusion setting; best bold, second underlined) and a ranking as Markdown. "
+        "--out DIR also writes leaderboard.md and CSV files.",
+    )
+    p.add_argument("results", nargs="+", type=Path, help="result JSON files (tomd evaluate --out)")
+    p.add_argument("--split", default="test", help="the leaderboard's split (default test)")
+    p.add_argument(
+        "--data", help="the repository the leaderboard is for: results must match its version"
+    )
+    p.add_argument("--config", default="annotated", help="with --data: its config")
+    p.add_argument("--out", type=Path, help="folder for leaderboard.md and CSV files")
+    p.set_defaults(func=_cmd_leaderboard)
+
+
+def _cmd_leaderboard(args: argparse.Namespace) -> int:
+    from .evaluate import dataset_identity
+    from .leaderboard import Leaderboard, load_results
+
+    reference = None if args.data is None else dataset_identity(args.data, args.config, args.split)
+    board = Leaderboard(load_results(args.results, split=args.split, dataset=reference))
+    print(board.markdown())
+    if args.out is not None:
+        for path in board.write(args.out):
+            print(f"wrote {path}")
+    return 0
+
+
+def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Register ``train``, ``evaluate`` and ``leaderboard``."""
+    _train_parser(sub)
+    _evaluate_parser(sub)
+    _leaderboard_parser(sub)

@@ -1,0 +1,229 @@
+"""Pictures of the benchmark (PNG, matplotlib with the non-interactive Agg backend).
+
+* :func:`prediction_overlays`: frames × models, ground truth green and prediction
+  red (overlap yellow), as the paper's figure of trail predictions.
+* :func:`lidar_overlay`: D_s drawn onto the left image, coloured by depth: the
+  calibration check (points must sit on the objects they hit).
+* :func:`lux_over_time`: lux per sequence against time (log scale), with the
+  low / medium / high bands.
+* :func:`iou_vs_lux`: per-frame IoU against the frame's lux for each submission
+  (per-frame values are for looking only; the metric pools pixels).
+
+matplotlib is imported when a function is called, never at import time.
+
+Raises (every function): BenchmarkError when matplotlib is missing (with the
+install hint) or the inputs have the wrong shape.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from ._errors import BenchmarkError
+
+__all__ = [
+    "GT_RGB",
+    "PRED_RGB",
+    "iou_vs_lux",
+    "lidar_overlay",
+    "lux_over_time",
+    "overlay_masks",
+    "prediction_overlays",
+]
+
+#: Ground truth colour (the paper's figures draw it green).
+GT_RGB = (0, 200, 0)
+#: Prediction colour.
+PRED_RGB = (230, 0, 0)
+_LOW, _HIGH = 100.0, 10_000.0
+
+
+def _plt() -> Any:
+    try:
+        import matplotlib
+    except ImportError as err:
+        raise BenchmarkError(
+            "figures need matplotlib: pip install 'tomd-datasets[models]' (or matplotlib)"
+        ) from err
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def overlay_masks(
+    rgb: npt.ArrayLike, gt: npt.ArrayLike | None, pred: npt.ArrayLike | None, alpha: float = 0.45
+) -> npt.NDArray[np.uint8]:
+    """Blend masks onto an image: ground truth green, prediction red, both yellow.
+
+    Args:
+        rgb: ``(H, W, 3)`` uint8 image.
+        gt, pred: ``(H, W)`` masks (non-zero = traversable), or ``None``.
+        alpha: opacity of the colours.
+
+    Returns:
+        ``(H, W, 3)`` uint8.
+
+    Raises:
+        BenchmarkError: shapes differ.
+    """
+    img = np.asarray(rgb)
+    if img.ndim != 3 or img.shape[2] != 3:
+        raise BenchmarkError(f"image must be (H, W, 3), got {img.shape}")
+    out = img.astype(np.float32)
+    colour = np.zeros_like(out)
+    hit = np.zeros(img.shape[:2], dtype=bool)
+    for mask, rgb_c in ((gt, GT_RGB), (pred, PRED_RGB)):
+        if mask is None:
+            continue
+        m = np.asarray(mask) > 0
+        if m.shape != img.shape[:2]:
+            raise BenchmarkError(f"mask is {m.shape}, image {img.shape[:2]}")
+        colour[m] += np.asarray(rgb_c, np.float32)
+        hit |= m
+    colour = np.clip(colour, 0, 255)
+    out[hit] = (1 - alpha) * out[hit] + alpha * colour[hit]
+    result: npt.NDArray[np.uint8] = np.clip(out + 0.5, 0, 255).astype(np.uint8)
+    return result
+
+
+def _save(fig: Any, path: str | Path) -> Path:
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(p, dpi=110, bbox_inches="tight")
+    _plt().close(fig)
+    return p
+
+
+def prediction_overlays(
+    path: str | Path,
+    frames: Sequence[Mapping[str, Any]],
+    predictions: Mapping[str, Sequence[npt.ArrayLike]],
+) -> Path:
+    """A grid: one row per frame, the image with ground truth, then one column per model.
+
+    Args:
+        path: PNG to write.
+        frames: per row ``{"rgb": (H, W, 3) uint8, "mask": (H, W), "title": str}``.
+        predictions: model name → one ``(H, W)`` mask per frame.
+
+    Returns:
+        ``path``.
+    """
+    plt = _plt()
+    cols = 1 + len(predictions)
+    fig, axes = plt.subplots(
+        len(frames), cols, figsize=(3.2 * cols, 2.0 * len(frames)), squeeze=False
+    )
+    for r, frame in enumerate(frames):
+        axes[r][0].imshow(overlay_masks(frame["rgb"], frame["mask"], None))
+        axes[r][0].set_ylabel(str(frame.get("title", "")), fontsize=8)
+        for c, (name, preds) in enumerate(predictions.items(), start=1):
+            axes[r][c].imshow(overlay_masks(frame["rgb"], frame["mask"], preds[r]))
+            if r == 0:
+                axes[r][c].set_title(name, fontsize=8)
+        if r == 0:
+            axes[r][0].set_title("ground truth", fontsize=8)
+        for ax in axes[r]:
+            ax.set_xticks([])
+            ax.set_yticks([])
+    fig.suptitle("ground truth green, prediction red (overlap yellow)", fontsize=9)
+    return _save(fig, path)
+
+
+def lidar_overlay(
+    path: str | Path, rgb: npt.ArrayLike, sparse_depth: npt.ArrayLike, title: str = ""
+) -> Path:
+    """D_s on the image, coloured by depth (m): the calibration check.
+
+    Args:
+        path: PNG to write.
+        rgb: ``(H, W, 3)`` uint8.
+        sparse_depth: ``(H, W)`` metres, 0 = no point.
+    """
+    plt = _plt()
+    img = np.asarray(rgb)
+    d = np.asarray(sparse_depth, dtype=np.float32).squeeze()
+    if d.shape != img.shape[:2]:
+        raise BenchmarkError(f"depth is {d.shape}, image {img.shape[:2]}")
+    v, u = np.nonzero(d > 0)
+    fig, ax = plt.subplots(figsize=(img.shape[1] / 50, img.shape[0] / 50 + 0.4))
+    ax.imshow(img)
+    sc = ax.scatter(
+        u,
+        v,
+        c=d[v, u],
+        s=2,
+        cmap="turbo",
+        vmin=0,
+        vmax=float(np.percentile(d[v, u], 98)) if len(v) else 1,
+    )
+    fig.colorbar(sc, ax=ax, label="depth (m)", fraction=0.03)
+    ax.set_title(title or "LiDAR projected onto the left image (D_s)", fontsize=9)
+    ax.set_axis_off()
+    return _save(fig, path)
+
+
+def _bands(ax: Any) -> None:
+    ax.axhspan(1e-2, _LOW, color="#3b4cc0", alpha=0.08, label="low < 100 lx")
+    ax.axhspan(_LOW, _HIGH, color="#999999", alpha=0.08, label="medium")
+    ax.axhspan(_HIGH, 2e5, color="#f4a300", alpha=0.10, label="high > 10 klx")
+
+
+def lux_over_time(
+    path: str | Path, series: Mapping[str, tuple[npt.ArrayLike, npt.ArrayLike]]
+) -> Path:
+    """Lux against time for each sequence, log scale, with the illumination bands.
+
+    Args:
+        path: PNG to write.
+        series: sequence name → (time in seconds from its start, lux).
+    """
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    _bands(ax)
+    for name, (t, lux) in series.items():
+        lx = np.clip(np.asarray(lux, dtype=np.float64), 1e-2, None)
+        ax.plot(np.asarray(t, dtype=np.float64), lx, label=name, lw=1.2)
+    ax.set_yscale("log")
+    ax.set_ylim(1e-1, 2e5)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("illuminance (lx)")
+    ax.legend(fontsize=7, loc="lower right", ncol=2)
+    ax.set_title("Lux over time per sequence", fontsize=9)
+    return _save(fig, path)
+
+
+def iou_vs_lux(path: str | Path, results: Sequence[Mapping[str, Any]]) -> Path:
+    """Per-frame IoU (%) against lux, one marker style per submission.
+
+    Args:
+        path: PNG to write.
+        results: result dicts with their ``frames`` records.
+    """
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    for edge in (_LOW, _HIGH):
+        ax.axvline(edge, color="grey", lw=0.8, ls="--")
+    for i, r in enumerate(results):
+        lux, iou = [], []
+        for f in r.get("frames") or []:
+            c = f["confusion"]
+            den = c["tp"] + c["fp"] + c["fn"]
+            if f.get("lux") is None or den == 0:
+                continue
+            lux.append(max(float(f["lux"]), 1e-2))
+            iou.append(100.0 * c["tp"] / den)
+        name = r.get("submission", {}).get("name", f"result {i}")
+        ax.scatter(lux, iou, s=14, alpha=0.7, marker="os^Dv"[i % 5], label=name)
+    ax.set_xscale("log")
+    ax.set_xlabel("illuminance (lx)")
+    ax.set_ylabel("per-frame IoU (%)")
+    ax.legend(fontsize=7)
+    ax.set_title("IoU against lux (dashed: 100 lx and 10 klx)", fontsize=9)
+    return _save(fig, path)

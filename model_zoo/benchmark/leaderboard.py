@@ -1,0 +1,397 @@
+"""The paper's tables from result files, and the checks a submission must pass.
+
+:func:`validate_result` rejects, with the reason, a result that is not a TOMD
+result or of another result/metric version, that was computed on another split
+or another version of the dataset, that misses frames of its split, or whose
+numbers do not follow from its own confusion matrices. :class:`Leaderboard`
+renders Table III (model vs model, with FPS), Table IV (per illumination level,
+per fusion setting; best **bold**, second <u>underlined</u>) and a ranking, as
+Markdown and CSV.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Final
+
+from ._errors import ResultFormatError, SubmissionError
+from .evaluate import LEVELS, RESULT_FORMAT, RESULT_VERSION, read_result
+from .metrics import METRIC_NAMES, METRIC_VERSION, Confusion
+
+__all__ = ["LEVEL_TITLES", "Leaderboard", "load_results", "validate_result"]
+
+#: Captions of Table IV's parts.
+LEVEL_TITLES: Final = {
+    "low": "(a) low (0-100 lux)",
+    "medium": "(b) medium (100-10,000 lux)",
+    "high": "(c) high (>10,000 lux)",
+    "unknown": "(-) lux unknown",
+    "overall": "(d) summary",
+}
+_FUSION: Final = {
+    "none": "N/A",
+    "early": "Early",
+    "cross": "Cross",
+    "mixed": "Mixed",
+    "baseline": "Baseline",
+}
+_INPUT: Final = {
+    "rgb": "RGB",
+    "sparse_depth": "D_s",
+    "dense_depth": "D_d",
+    "rgd_s": "rgD_s",
+    "rgd_d": "rgD_d",
+}
+_TOL: Final = 1e-9
+
+
+def _get(d: Mapping[str, Any], *path: str) -> Any:
+    cur: Any = d
+    for key in path:
+        if not isinstance(cur, Mapping) or key not in cur:
+            raise ResultFormatError(f"missing {'.'.join(path)}")
+        cur = cur[key]
+    return cur
+
+
+def _check_level(entry: Mapping[str, Any], where: str) -> Confusion:
+    try:
+        c = Confusion.from_dict(_get(entry, "confusion"))
+    except Exception as err:
+        raise SubmissionError(f"{where}: bad confusion matrix ({err})") from err
+    for name, want in c.metrics().items():
+        got = entry.get(name)
+        same = (got is None and math.isnan(want)) or (
+            isinstance(got, int | float) and not math.isnan(want) and abs(got - want) <= _TOL
+        )
+        if not same:
+            raise SubmissionError(
+                f"{where}: {name} = {got!r} does not follow from its confusion matrix "
+                f"({want:.6g}); the file was edited or is corrupt"
+            )
+    return c
+
+
+def validate_result(
+    result: Mapping[str, Any],
+    *,
+    source: str = "result",
+    split: str = "test",
+    dataset: Mapping[str, Any] | None = None,
+) -> None:
+    """Reject a result that cannot go on the leaderboard, saying why.
+
+    Args:
+        result: a result dict (``read_result``).
+        source: its name in messages (the file).
+        split: the split the leaderboard is for.
+        dataset: the reference dataset identity (``dataset_identity`` of the
+            repository the leaderboard is for, or another result's ``dataset``);
+            ``None`` skips the version check.
+
+    Raises:
+        ResultFormatError: not a TOMD result, or another result / metric version.
+        SubmissionError: wrong split; another dataset version or config; frames
+            missing; figures that do not follow from the confusion matrices, or
+            illumination levels / frames that do not add up to the overall matrix.
+    """
+    try:
+        if result.get("format") != RESULT_FORMAT:
+            raise ResultFormatError(f"format is {result.get('format')!r}, not {RESULT_FORMAT!r}")
+        if result.get("result_version") != RESULT_VERSION:
+            raise ResultFormatError(
+                f"result version {result.get('result_version')!r}; this release reads "
+                f"{RESULT_VERSION}"
+            )
+        version = _get(result, "metric", "version")
+        ds = _get(result, "dataset")
+        got_split = _get(ds, "split")
+        frames = int(_get(ds, "frames"))
+        overall_entry = _get(result, "overall")
+        levels = _get(result, "by_illumination")
+    except ResultFormatError as err:
+        raise ResultFormatError(f"{source}: not a TOMD result file: {err}") from err
+    if version != METRIC_VERSION:
+        raise ResultFormatError(
+            f"{source}: computed with metric version {version!r}; the leaderboard uses "
+            f"{METRIC_VERSION!r} (numbers would not compare)"
+        )
+    if got_split != split:
+        raise SubmissionError(
+            f"{source}: computed on split {got_split!r}, the leaderboard is for {split!r} "
+            "(wrong split)"
+        )
+    if dataset is not None:
+        for key in ("config", "data_sha256"):
+            if ds.get(key) != dataset.get(key):
+                what = "dataset version" if key == "data_sha256" else "config"
+                raise SubmissionError(
+                    f"{source}: computed on another {what} ({key} {str(ds.get(key))[:16]!r} "
+                    f"vs {str(dataset.get(key))[:16]!r})"
+                )
+    expected = (dataset or {}).get("num_examples", ds.get("num_examples"))
+    if expected is not None and frames != int(expected):
+        raise SubmissionError(
+            f"{source}: scored {frames} of the {expected} frames of split {split!r} "
+            "(missing frames)"
+        )
+    overall = _check_level(overall_entry, f"{source} overall")
+    total = Confusion()
+    counted = 0
+    for name, entry in levels.items():
+        if name not in LEVELS:
+            raise SubmissionError(f"{source}: unknown illumination level {name!r}")
+        total = total + _check_level(entry, f"{source} {name}")
+        counted += int(entry.get("frames", 0))
+    if total != overall or counted != frames:
+        raise SubmissionError(
+            f"{source}: the illumination levels ({total.to_dict()}, {counted} frames) do not "
+            f"add up to the overall matrix ({overall.to_dict()}, {frames} frames)"
+        )
+    per_frame = result.get("frames")
+    if per_frame:
+        summed = Confusion()
+        for f in per_frame:
+            summed = summed + Confusion.from_dict(f["confusion"])
+        if summed != overall or len(per_frame) != frames:
+            raise SubmissionError(f"{source}: the per-frame matrices do not add up to overall")
+
+
+def load_results(
+    paths: Sequence[str | Path],
+    *,
+    split: str = "test",
+    dataset: Mapping[str, Any] | None = None,
+) -> list[dict[str, Any]]:
+    """Read and validate result files; all must share one dataset version.
+
+    Args:
+        paths: result JSON files.
+        split: the leaderboard's split.
+        dataset: reference identity; default: the first result's dataset.
+
+    Raises:
+        SubmissionError / ResultFormatError: the first file rejected, with the reason.
+    """
+    results: list[dict[str, Any]] = []
+    reference = dataset
+    for p in paths:
+        r = read_result(p)
+        validate_result(r, source=str(p), split=split, dataset=reference)
+        if reference is None:
+            reference = r["dataset"]
+        results.append(r)
+    return results
+
+
+# -- tables -----------------------------------------------------------------------------------
+
+
+def _pct(x: Any) -> float:
+    return math.nan if x is None else 100.0 * float(x)
+
+
+@dataclass(frozen=True)
+class _Row:
+    name: str
+    fusion: str
+    input1: str
+    input2: str
+    levels: Mapping[str, Mapping[str, float]]  # level → metric → per cent
+    fps: float
+    device: str
+
+
+def _row(result: Mapping[str, Any]) -> _Row:
+    sub = result.get("submission", {})
+    levels: dict[str, dict[str, float]] = {
+        "overall": {m: _pct(result["overall"].get(m)) for m in METRIC_NAMES}
+    }
+    for name, entry in result["by_illumination"].items():
+        levels[name] = {m: _pct(entry.get(m)) for m in METRIC_NAMES}
+    speed = result.get("speed") or {}
+    fusion = sub.get("fusion")
+    return _Row(
+        name=str(sub.get("name", "?")),
+        fusion="OFF-Net" if fusion == "baseline" else _FUSION.get(str(fusion), "-"),
+        input1=_INPUT.get(str(sub.get("input1")), "-"),
+        input2=_INPUT.get(str(sub.get("input2")), "-"),
+        levels=levels,
+        fps=float(speed.get("fps", math.nan)),
+        device=str(speed.get("device", "-")),
+    )
+
+
+def _fmt(x: float, digits: int = 2) -> str:
+    return "-" if math.isnan(x) else f"{x:.{digits}f}"
+
+
+def _marks(values: Sequence[float]) -> list[str]:
+    """'best' / 'second' / '' per value (ties share a mark; NaN never marked)."""
+    distinct = sorted({round(v, 2) for v in values if not math.isnan(v)}, reverse=True)
+    out = []
+    for v in values:
+        r = None if math.isnan(v) else round(v, 2)
+        if distinct and r == distinct[0]:
+            out.append("best")
+        elif len(distinct) > 1 and r == distinct[1]:
+            out.append("second")
+        else:
+            out.append("")
+    return out
+
+
+def _decorate(text: str, mark: str) -> str:
+    return f"**{text}**" if mark == "best" else f"<u>{text}</u>" if mark == "second" else text
+
+
+def _markdown(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def _csv(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    w.writerows(rows)
+    return buf.getvalue()
+
+
+class Leaderboard:
+    """Tables III and IV and a ranking over validated results.
+
+    Args:
+        results: result dicts (validate them first: :func:`load_results`).
+    """
+
+    _METRICS: Final = ("accuracy", "iou", "f1")
+    _TITLES: Final = {"accuracy": "Accuracy (%)", "iou": "IoU (%)", "f1": "F1 score (%)"}
+
+    def __init__(self, results: Sequence[Mapping[str, Any]]) -> None:
+        if not results:
+            raise SubmissionError("no results to rank")
+        self.rows = [_row(r) for r in results]
+        self.levels = [
+            lv for lv in (*LEVELS, "overall") if any(lv in row.levels for row in self.rows)
+        ]
+
+    # Table III: one line per model, overall figures and speed
+    def table3(self, markdown: bool = True) -> str:
+        """Model vs model (overall accuracy, IoU, F1 and FPS), as Markdown or CSV."""
+        header = ["Model", "Input 1", "Input 2", *(self._TITLES[m] for m in self._METRICS), "FPS"]
+        cols = {m: [r.levels["overall"][m] for r in self.rows] for m in self._METRICS}
+        marks = {m: _marks(v) for m, v in cols.items()}
+        if not markdown:
+            return _csv(
+                [*header, "device"],
+                [
+                    [
+                        r.name,
+                        r.input1,
+                        r.input2,
+                        *(r.levels["overall"][m] for m in self._METRICS),
+                        r.fps,
+                        r.device,
+                    ]
+                    for r in self.rows
+                ],
+            )
+        rows = [
+            [r.name, r.input1, r.input2]
+            + [_decorate(_fmt(r.levels["overall"][m]), marks[m][i]) for m in self._METRICS]
+            + [_fmt(r.fps)]
+            for i, r in enumerate(self.rows)
+        ]
+        devices = sorted({r.device for r in self.rows})
+        note = f"\n\nFPS measured on {', '.join(devices)} (not comparable across devices)."
+        return _markdown(header, rows) + note
+
+    def table4_level(self, level: str) -> str:
+        """One part of Table IV (Markdown): the rows that have ``level``."""
+        rows = [r for r in self.rows if level in r.levels]
+        header = ["Data fusion", "Input 1", "Input 2", "Model"]
+        header += [self._TITLES[m] for m in self._METRICS]
+        marks = {m: _marks([r.levels[level][m] for r in rows]) for m in self._METRICS}
+        body = [
+            [r.fusion, r.input1, r.input2, r.name]
+            + [_decorate(_fmt(r.levels[level][m]), marks[m][i]) for m in self._METRICS]
+            for i, r in enumerate(rows)
+        ]
+        return f"{LEVEL_TITLES[level]}\n\n" + _markdown(header, body)
+
+    def table4(self, markdown: bool = True) -> str:
+        """Table IV: every illumination level present, then the summary."""
+        if markdown:
+            return "\n\n".join(self.table4_level(lv) for lv in self.levels)
+        header = ["level", "data fusion", "input 1", "input 2", "model", *self._METRICS]
+        rows = [
+            [lv, r.fusion, r.input1, r.input2, r.name, *(r.levels[lv][m] for m in self._METRICS)]
+            for lv in self.levels
+            for r in self.rows
+            if lv in r.levels
+        ]
+        return _csv(header, rows)
+
+    def ranking(self, markdown: bool = True) -> str:
+        """Submissions by overall IoU (then F1), best first."""
+        order = sorted(
+            self.rows,
+            key=lambda r: (
+                -_nan_low(r.levels["overall"]["iou"]),
+                -_nan_low(r.levels["overall"]["f1"]),
+            ),
+        )
+        header = ["Rank", "Model", "Data fusion", "Inputs", "IoU (%)", "F1 score (%)", "FPS"]
+        rows = [
+            [
+                str(i + 1),
+                r.name,
+                r.fusion,
+                f"{r.input1}/{r.input2}",
+                _fmt(r.levels["overall"]["iou"]),
+                _fmt(r.levels["overall"]["f1"]),
+                _fmt(r.fps),
+            ]
+            for i, r in enumerate(order)
+        ]
+        return _markdown(header, rows) if markdown else _csv(header, rows)
+
+    def markdown(self) -> str:
+        """The whole leaderboard as one Markdown document."""
+        return (
+            "## Table III: models\n\n"
+            + self.table3()
+            + "\n\n## Table IV: by illumination level\n\n"
+            + self.table4()
+            + "\n\n## Ranking (overall IoU)\n\n"
+            + self.ranking()
+            + f"\n\nMetric version {METRIC_VERSION}: one confusion matrix over all pixels at "
+            "the stored resolution (ORFD convention); per cent.\n"
+        )
+
+    def write(self, out: str | Path) -> list[Path]:
+        """``leaderboard.md``, ``table3.csv``, ``table4.csv``, ``ranking.csv`` into ``out``."""
+        d = Path(out)
+        d.mkdir(parents=True, exist_ok=True)
+        files = {
+            "leaderboard.md": self.markdown(),
+            "table3.csv": self.table3(markdown=False),
+            "table4.csv": self.table4(markdown=False),
+            "ranking.csv": self.ranking(markdown=False),
+        }
+        written = []
+        for name, text in files.items():
+            (d / name).write_text(text, encoding="utf-8")
+            written.append(d / name)
+        return written
+
+
+def _nan_low(x: float) -> float:
+    return -math.inf if math.isnan(x) else x

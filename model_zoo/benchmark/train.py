@@ -1,0 +1,664 @@
+"""Training any registered model on a converted TOMD repository (``tomd train``).
+
+The paper's recipe is the default (section V-A): SGD with momentum, learning rate
+0.001, momentum 0.9, batch size 40; cross-entropy over the two classes (pixels
+marked ``IGNORE_INDEX`` left out). What the paper does not state is a documented
+default here: a poly schedule ``lr·(1 − step/steps)^0.9``, weight decay 1e-4
+(DMNet's), 50 epochs, horizontal flips and a brightness gain.
+
+Layout of a run folder ``OUT``::
+
+    OUT/checkpoints/last.pt     model + optimiser + step, written atomically (rank 0)
+    OUT/model/                  config.json + model.safetensors (save_pretrained), at the end
+    OUT/train_log.json          settings, per-step loss and learning rate, wall time
+
+Resuming (``resume=True``) reloads ``last.pt`` and continues at the next step with
+the same data order and augmentation: both are a function of (seed, epoch, frame),
+not of a random state carried along, so an interrupted run resumed equals an
+uninterrupted one (up to floating-point reduction order on GPUs).
+
+Several GPUs: start the same command under ``torchrun --nproc_per_node N``. The
+``RANK`` / ``WORLD_SIZE`` / ``LOCAL_RANK`` variables it sets switch on
+DistributedDataParallel (NCCL on GPUs, gloo on CPU) and a ``DistributedSampler``;
+``batch_size`` stays the *global* batch (each rank takes ``batch_size / N``), only
+rank 0 writes files or shows progress.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any, Literal
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from ._errors import CheckpointError, TrainingError
+from .metrics import IGNORE_INDEX
+
+__all__ = [
+    "CHECKPOINT_VERSION",
+    "DistEnv",
+    "TrainConfig",
+    "TrainResult",
+    "augment_sample",
+    "poly_lr",
+    "train",
+]
+
+#: Bumped when the content of ``last.pt`` changes meaning.
+CHECKPOINT_VERSION = 1
+_IMAGE_KEYS = ("rgb", "sparse_depth", "dense_depth", "rgd_s", "rgd_d")
+#: Settings that must match between a checkpoint and the run resuming it.
+_RESUME_KEYS = (
+    "model",
+    "data",
+    "config",
+    "split",
+    "size",
+    "tiny",
+    "model_kwargs",
+    "batch_size",
+    "seed",
+    "lr",
+    "momentum",
+    "weight_decay",
+    "schedule",
+)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run; every field is a ``tomd train`` option.
+
+    Attributes:
+        model: registry name (``model_zoo.list_models()``).
+        data: converted repository: local folder or Hub id ``ORG/NAME``.
+        out: run folder (checkpoints, final model, log).
+        config: dataset config (``annotated`` by default).
+        split: split to train on.
+        size: ``(width, height)`` of the training tensors; ``None`` keeps the
+            stored size (the paper trains at full resolution).
+        tiny: build the model with its spec's ``tiny_kwargs`` (small backbone and
+            widths; CPU demos and tests).
+        model_kwargs: further keyword overrides of the model class.
+        epochs: passes over the split (ignored when ``max_steps`` is set).
+        max_steps: stop after this many optimiser steps in total.
+        batch_size: global batch size (paper: 40), split evenly over ranks.
+        lr: initial learning rate (paper: 0.001).
+        momentum: SGD momentum (paper: SGDM; 0.9).
+        weight_decay: L2 weight decay (not stated in the paper; DMNet's 1e-4).
+        schedule: ``poly`` (``lr·(1 − t/T)^poly_power``) or ``constant``.
+        poly_power: exponent of the poly schedule.
+        hflip: flip image, depth, rgD and mask together with probability 0.5
+            (and mirror the principal point of K).
+        gain: RGB brightness gain drawn uniformly from this range (rgD's
+            chromaticity is recomputed from the changed RGB; depth unchanged);
+            ``None`` turns it off.
+        seed: seed of weight init, data order and augmentation.
+        num_workers: DataLoader worker processes.
+        device: ``cpu``, ``cuda``, ``cuda:1``...; default: the GPU of this rank if
+            there is one, else the CPU.
+        checkpoint_every: also checkpoint every N steps (0: at each epoch end only).
+        resume: continue from ``OUT/checkpoints/last.pt``.
+        limit: use only the first N frames of the split (smoke tests).
+        progress: show a progress bar with the loss (rank 0).
+    """
+
+    model: str
+    data: str
+    out: Path
+    config: str = "annotated"
+    split: str = "train"
+    size: tuple[int, int] | None = None
+    tiny: bool = False
+    model_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    epochs: int = 50
+    max_steps: int | None = None
+    batch_size: int = 40
+    lr: float = 0.001
+    momentum: float = 0.9
+    weight_decay: float = 1e-4
+    schedule: Literal["poly", "constant"] = "poly"
+    poly_power: float = 0.9
+    hflip: bool = True
+    gain: tuple[float, float] | None = (0.8, 1.25)
+    seed: int = 0
+    num_workers: int = 0
+    device: str | None = None
+    checkpoint_every: int = 0
+    resume: bool = False
+    limit: int | None = None
+    progress: bool = True
+
+    def validated(self) -> TrainConfig:
+        """``self`` if every setting makes sense.
+
+        Raises:
+            TrainingError: naming the first bad setting.
+        """
+        from model_zoo import get_model_spec
+
+        get_model_spec(self.model)
+        checks = [
+            (self.batch_size >= 1, f"batch size must be at least 1, got {self.batch_size}"),
+            (self.epochs >= 1, f"epochs must be at least 1, got {self.epochs}"),
+            (
+                self.max_steps is None or self.max_steps >= 1,
+                f"max steps must be at least 1, got {self.max_steps}",
+            ),
+            (self.lr > 0 and math.isfinite(self.lr), f"lr must be positive, got {self.lr}"),
+            (0 <= self.momentum < 1, f"momentum must be in [0, 1), got {self.momentum}"),
+            (self.weight_decay >= 0, f"weight decay must be >= 0, got {self.weight_decay}"),
+            (self.schedule in ("poly", "constant"), f"unknown schedule {self.schedule!r}"),
+            (self.num_workers >= 0, "num_workers must be >= 0"),
+            (self.checkpoint_every >= 0, "checkpoint_every must be >= 0"),
+            (self.limit is None or self.limit >= 1, "limit must be at least 1"),
+            (
+                self.size is None or (len(self.size) == 2 and min(self.size) > 0),
+                f"size must be positive (width, height), got {self.size}",
+            ),
+            (
+                self.gain is None or 0 < self.gain[0] <= self.gain[1],
+                f"gain must be a range 0 < low <= high, got {self.gain}",
+            ),
+        ]
+        for ok, why in checks:
+            if not ok:
+                raise TrainingError(why)
+        return self
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON-able form (the log and the checkpoint record it)."""
+        out = asdict(self)
+        out["out"] = str(self.out)
+        out["size"] = None if self.size is None else list(self.size)
+        out["gain"] = None if self.gain is None else list(self.gain)
+        out["model_kwargs"] = dict(self.model_kwargs)
+        return out
+
+
+@dataclass
+class TrainResult:
+    """What :func:`train` returns.
+
+    Attributes:
+        model: the trained model (unwrapped from DDP), in eval mode, on its device.
+        losses: training loss of every step run so far (a resumed run includes
+            the steps before the checkpoint), mean over ranks.
+        steps: optimiser steps done in total.
+        out: the run folder; ``model_dir`` holds ``save_pretrained`` output
+            (``None`` on ranks other than 0).
+        seconds: wall time of this invocation.
+    """
+
+    model: Any
+    losses: list[float]
+    steps: int
+    out: Path
+    model_dir: Path | None
+    seconds: float
+
+
+# -- distributed ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class DistEnv:
+    """Where this process stands in a ``torchrun`` job.
+
+    Attributes:
+        rank: global rank (0 without torchrun).
+        world_size: number of processes (1 without torchrun).
+        local_rank: rank on this machine (picks the GPU).
+        launched: started by torchrun (``RANK`` and ``WORLD_SIZE`` set), even
+            with one process: the DistributedDataParallel path is then taken.
+    """
+
+    rank: int = 0
+    world_size: int = 1
+    local_rank: int = 0
+    launched: bool = False
+
+    @property
+    def distributed(self) -> bool:
+        """Whether a process group is (to be) used."""
+        return self.launched or self.world_size > 1
+
+    @property
+    def is_main(self) -> bool:
+        """Rank 0: the one that writes and reports."""
+        return self.rank == 0
+
+    @classmethod
+    def from_env(cls, env: Mapping[str, str] | None = None) -> DistEnv:
+        """Read ``RANK``, ``WORLD_SIZE``, ``LOCAL_RANK`` (torchrun's variables).
+
+        Raises:
+            TrainingError: the variables are not integers or are inconsistent.
+        """
+        env = os.environ if env is None else env
+        try:
+            world = int(env.get("WORLD_SIZE", "1"))
+            rank = int(env.get("RANK", "0"))
+            local = int(env.get("LOCAL_RANK", str(rank)))
+        except ValueError as err:
+            raise TrainingError(f"bad torchrun environment: {err}") from err
+        if world < 1 or not 0 <= rank < world or local < 0:
+            raise TrainingError(f"bad torchrun environment: RANK={rank} WORLD_SIZE={world}")
+        return cls(rank, world, local, "RANK" in env and "WORLD_SIZE" in env)
+
+
+def _device(cfg: TrainConfig, dist: DistEnv) -> torch.device:
+    if cfg.device:
+        return torch.device(cfg.device)
+    if torch.cuda.is_available():
+        return torch.device("cuda", dist.local_rank % torch.cuda.device_count())
+    return torch.device("cpu")
+
+
+def _init_process_group(dist: DistEnv, device: torch.device) -> bool:
+    """Join the torchrun job; returns whether this call created the group."""
+    import torch.distributed as tdist
+
+    if not dist.distributed or tdist.is_initialized():
+        return False
+    backend = "nccl" if device.type == "cuda" else "gloo"
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
+    tdist.init_process_group(backend=backend, rank=dist.rank, world_size=dist.world_size)
+    return True
+
+
+# -- data -----------------------------------------------------------------------------------
+
+
+def _mirror_intrinsics(K: Tensor, width: int) -> Tensor:
+    """K of the horizontally flipped image (one-based pixel origin kept)."""
+    from tomd_datasets.rig import PIXEL_ORIGIN
+
+    out = K.clone()
+    # column j ↦ W−1−j, centre u = j + o ↦ W − 1 + 2o − u
+    out[0, 2] = width - 1 + 2 * PIXEL_ORIGIN - K[0, 2]
+    return out
+
+
+def _chromaticity(rgb: Tensor) -> Tensor:
+    """``(3, H, W)`` uint8 → ``(2, H, W)`` float32 r, g (0 where R+G+B = 0)."""
+    x = rgb.double()
+    s = x.sum(0, keepdim=True)
+    rg = torch.where(s > 0, x[:2] / s.clamp_min(1.0), torch.zeros_like(x[:2]))
+    return rg.float()
+
+
+def augment_sample(
+    sample: Mapping[str, Tensor],
+    generator: torch.Generator,
+    *,
+    hflip: bool = True,
+    gain: tuple[float, float] | None = (0.8, 1.25),
+) -> dict[str, Tensor]:
+    """Augment one decoded frame, keeping every modality aligned with the mask.
+
+    Args:
+        sample: tensors as the Decoder gives them (``rgb`` ``(3, H, W)`` uint8;
+            depth ``(1, H, W)`` metres; rgD ``(3, H, W)``; ``intrinsics``
+            ``(3, 3)``; ``mask`` ``(H, W)``); other keys pass through.
+        generator: source of the random draws (one per frame and epoch).
+        hflip: flip with probability 0.5: every image-like tensor and the mask
+            along W, and K's principal point mirrored.
+        gain: multiply RGB by a factor drawn from this range (clipped to 0..255);
+            rgD's r, g are recomputed from the new RGB, depth is untouched.
+
+    Returns:
+        A new dict; the input is not modified.
+    """
+    out = dict(sample)
+    flip = hflip and bool(torch.rand((), generator=generator) < 0.5)
+    factor = 1.0
+    if gain is not None:
+        lo, hi = gain
+        factor = float(lo + (hi - lo) * torch.rand((), generator=generator))
+    if flip:
+        for key in (*_IMAGE_KEYS, "mask"):
+            if key in out:
+                out[key] = out[key].flip(-1)
+        if "intrinsics" in out:
+            out["intrinsics"] = _mirror_intrinsics(out["intrinsics"], int(out["mask"].shape[-1]))
+    if factor != 1.0 and "rgb" in out:
+        rgb = (out["rgb"].float() * factor).round().clamp(0, 255).to(torch.uint8)
+        out["rgb"] = rgb
+        for key in ("rgd_s", "rgd_d"):
+            if key in out:
+                out[key] = torch.cat([_chromaticity(rgb), out[key][2:]], 0)
+    return out
+
+
+class _Frames(torch.utils.data.Dataset[dict[str, Tensor]]):
+    """Decoded frames; indexed by ``(row, augmentation seed)`` (seed < 0: no augmentation)."""
+
+    def __init__(self, ds: Any, keys: Sequence[str], cfg: TrainConfig) -> None:
+        self.ds = ds
+        self.keys = tuple(keys)
+        self.hflip = cfg.hflip
+        self.gain = cfg.gain
+
+    def __len__(self) -> int:
+        return len(self.ds)
+
+    def __getitem__(self, item: tuple[int, int]) -> dict[str, Tensor]:  # type: ignore[override]
+        index, seed = item
+        row = self.ds[int(index)]
+        sample = {k: row[k] for k in (*self.keys, "mask")}
+        if seed >= 0 and (self.hflip or self.gain is not None):
+            g = torch.Generator().manual_seed(seed)
+            sample = augment_sample(sample, g, hflip=self.hflip, gain=self.gain)
+        return sample
+
+
+def _sample_seed(seed: int, epoch: int, index: int) -> int:
+    return (seed * 1_000_003 + epoch * 7_919 + index * 104_729 + 1) % (2**62)
+
+
+def _open_split(cfg: TrainConfig, keys: Sequence[str]) -> Any:
+    from tomd_datasets.dataset import load
+
+    modalities = tuple(k for k in keys if k != "mask")
+    ds = load(cfg.data, cfg.config, split=cfg.split, size=cfg.size, modalities=modalities)
+    if cfg.limit is not None and cfg.limit < len(ds):
+        ds = ds.select(range(cfg.limit))
+    if len(ds) == 0:
+        raise TrainingError(f"{cfg.data}: split {cfg.split!r} of {cfg.config!r} is empty")
+    return ds
+
+
+# -- schedule ---------------------------------------------------------------------------------
+
+
+def poly_lr(base: float, step: int, total: int, power: float = 0.9) -> float:
+    """The poly schedule: ``base·(1 − step/total)^power`` (step 0 → ``base``)."""
+    return float(base * (1.0 - min(step, total) / max(total, 1)) ** power)
+
+
+# -- checkpoints ------------------------------------------------------------------------------
+
+
+def _checkpoint_path(out: Path) -> Path:
+    return out / "checkpoints" / "last.pt"
+
+
+def _save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)  # a crash mid-write never leaves a half checkpoint
+
+
+def _load_checkpoint(path: Path, cfg: TrainConfig) -> dict[str, Any]:
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no checkpoint to resume from")
+    try:
+        payload: dict[str, Any] = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises many types for a bad file
+        raise CheckpointError(f"{path}: unreadable checkpoint ({err})") from err
+    if payload.get("version") != CHECKPOINT_VERSION:
+        raise CheckpointError(
+            f"{path}: checkpoint version {payload.get('version')!r}, "
+            f"this release writes {CHECKPOINT_VERSION}"
+        )
+    saved = payload.get("config", {})
+    mine = cfg.to_json()
+    diff = [k for k in _RESUME_KEYS if saved.get(k) != mine.get(k)]
+    if diff:
+        detail = ", ".join(f"{k}: {saved.get(k)!r} vs {mine.get(k)!r}" for k in diff)
+        raise CheckpointError(f"{path}: checkpoint is from another run ({detail})")
+    return payload
+
+
+# -- the loop ---------------------------------------------------------------------------------
+
+
+def _collate(samples: list[dict[str, Tensor]]) -> dict[str, Tensor]:
+    return {k: torch.stack([s[k] for s in samples]) for k in samples[0]}
+
+
+def _loss(logits: Tensor, mask: Tensor) -> Tensor:
+    if not bool((mask != IGNORE_INDEX).any()):
+        # an unlabelled batch: a zero that still touches every parameter (DDP sync)
+        return logits.sum() * 0.0
+    return F.cross_entropy(logits, mask, ignore_index=IGNORE_INDEX)
+
+
+def _epoch_batches(
+    sampler: Any, epoch: int, per_rank: int, steps_per_epoch: int, seed: int
+) -> list[list[tuple[int, int]]]:
+    sampler.set_epoch(epoch)
+    order = [int(i) for i in sampler]
+    return [
+        [(i, _sample_seed(seed, epoch, i)) for i in order[b * per_rank : (b + 1) * per_rank]]
+        for b in range(steps_per_epoch)
+    ]
+
+
+def _batches(
+    sampler: Any, start: int, total: int, per_rank: int, steps_per_epoch: int, seed: int
+) -> Iterator[list[tuple[int, int]]]:
+    step = start
+    while step < total:
+        epoch, within = divmod(step, steps_per_epoch)
+        batches = _epoch_batches(sampler, epoch, per_rank, steps_per_epoch, seed)
+        for batch in batches[within:]:
+            if step >= total:
+                return
+            yield batch
+            step += 1
+
+
+def train(
+    cfg: TrainConfig,
+    *,
+    on_step: Callable[[int, float], None] | None = None,
+) -> TrainResult:
+    """Train ``cfg.model`` on ``cfg.split`` (see the module docstring).
+
+    Args:
+        cfg: the run's settings.
+        on_step: called as ``on_step(step, loss)`` after every optimiser step
+            (tests interrupt a run from here).
+
+    Returns:
+        A :class:`TrainResult`.
+
+    Raises:
+        TrainingError: bad settings, an empty split, a batch larger than the split.
+        CheckpointError: ``resume`` without a checkpoint, or one from another run.
+        ModelError: the model cannot be built; DatasetError: the data cannot be read.
+    """
+    import model_zoo
+
+    cfg = cfg.validated()
+    started = time.perf_counter()
+    dist = DistEnv.from_env()
+    device = _device(cfg, dist)
+    created_group = _init_process_group(dist, device)
+    try:
+        return _train(cfg, dist, device, on_step, started, model_zoo)
+    finally:
+        if created_group:
+            import torch.distributed as tdist
+
+            tdist.destroy_process_group()
+
+
+def _train(
+    cfg: TrainConfig,
+    dist: DistEnv,
+    device: torch.device,
+    on_step: Callable[[int, float], None] | None,
+    started: float,
+    model_zoo: Any,
+) -> TrainResult:
+    from tqdm import tqdm
+
+    spec = model_zoo.get_model_spec(cfg.model)
+    if cfg.batch_size % dist.world_size:
+        raise TrainingError(
+            f"batch size {cfg.batch_size} does not split over {dist.world_size} processes"
+        )
+    per_rank = cfg.batch_size // dist.world_size
+    ds = _open_split(cfg, spec.inputs)
+    frames = _Frames(ds, spec.inputs, cfg)
+    if len(frames) < cfg.batch_size:
+        raise TrainingError(
+            f"split {cfg.split!r} has {len(frames)} frames, fewer than the batch size "
+            f"{cfg.batch_size}"
+        )
+    sampler: torch.utils.data.DistributedSampler[int] = torch.utils.data.DistributedSampler(
+        range(len(frames)),  # type: ignore[arg-type]
+        num_replicas=dist.world_size,
+        rank=dist.rank,
+        shuffle=True,
+        seed=cfg.seed,
+        drop_last=True,
+    )
+    # drop the last, smaller batch: a batch of one breaks BatchNorm on 1x1 maps
+    steps_per_epoch = len(sampler) // per_rank
+    total = cfg.max_steps if cfg.max_steps is not None else cfg.epochs * steps_per_epoch
+
+    torch.manual_seed(cfg.seed)
+    kwargs = {**(spec.tiny_kwargs if cfg.tiny else {}), **cfg.model_kwargs}
+    model: nn.Module = model_zoo.create_model(cfg.model, **kwargs).to(device)
+    decay: list[nn.Parameter] = []
+    no_decay: list[nn.Parameter] = []
+    for name, p in model.named_parameters():
+        (no_decay if p.ndim <= 1 or name.endswith(".bias") else decay).append(p)
+    optimizer = torch.optim.SGD(
+        [
+            {"params": decay, "weight_decay": cfg.weight_decay},
+            {"params": no_decay, "weight_decay": 0.0},
+        ],
+        lr=cfg.lr,
+        momentum=cfg.momentum,
+    )
+    ckpt = _checkpoint_path(cfg.out)
+    start, losses, lrs = 0, [], []
+    if cfg.resume:
+        payload = _load_checkpoint(ckpt, cfg)
+        model.load_state_dict(payload["model"])
+        optimizer.load_state_dict(payload["optimizer"])
+        start = int(payload["step"])
+        losses = [float(x) for x in payload["losses"]]
+        lrs = [float(x) for x in payload["lrs"]]
+        if start > total:
+            raise CheckpointError(f"{ckpt}: checkpoint is at step {start}, past the {total} asked")
+    net: nn.Module = model
+    if dist.distributed:
+        net = nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None
+        )
+
+    def checkpoint(step: int) -> None:
+        if dist.is_main:
+            _save_checkpoint(
+                ckpt,
+                {
+                    "version": CHECKPOINT_VERSION,
+                    "config": cfg.to_json(),
+                    "step": step,
+                    "model": model.state_dict(),
+                    "optimizer": optimizer.state_dict(),
+                    "losses": losses,
+                    "lrs": lrs,
+                },
+            )
+
+    batches = _batches(sampler, start, total, per_rank, steps_per_epoch, cfg.seed)
+    loader = torch.utils.data.DataLoader(
+        frames,
+        batch_sampler=batches,  # type: ignore[arg-type]
+        collate_fn=_collate,
+        num_workers=cfg.num_workers,
+        pin_memory=device.type == "cuda",
+    )
+    bar = tqdm(
+        total=total,
+        initial=start,
+        desc=f"train {cfg.model}",
+        unit="step",
+        disable=not (cfg.progress and dist.is_main) or None,
+        dynamic_ncols=True,
+    )
+    net.train()
+    step = start
+    try:
+        for batch in loader:
+            lr = poly_lr(cfg.lr, step, total, cfg.poly_power) if cfg.schedule == "poly" else cfg.lr
+            for group in optimizer.param_groups:
+                group["lr"] = lr
+            batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+            mask = batch.pop("mask")
+            # dropout draws depend on (seed, step, rank) only: a resumed run repeats them
+            torch.manual_seed(_sample_seed(cfg.seed + 7 * dist.rank, step, 2**20))
+            logits = net(batch)
+            loss = _loss(logits, mask)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()  # type: ignore[no-untyped-call]
+            optimizer.step()
+            value = loss.detach()
+            if dist.distributed:
+                import torch.distributed as tdist
+
+                tdist.all_reduce(value)
+                value = value / dist.world_size
+            loss_value = float(value)
+            if not math.isfinite(loss_value):
+                raise TrainingError(f"loss became {loss_value} at step {step + 1} (lr {lr:g})")
+            losses.append(loss_value)
+            lrs.append(lr)
+            step += 1
+            bar.update(1)
+            bar.set_postfix(loss=f"{loss_value:.4f}", lr=f"{lr:.2g}")
+            every = cfg.checkpoint_every and step % cfg.checkpoint_every == 0
+            if every or step % steps_per_epoch == 0:
+                checkpoint(step)
+            if on_step is not None:
+                on_step(step, loss_value)
+    finally:
+        bar.close()
+    checkpoint(step)
+    model.eval()
+    model_dir: Path | None = None
+    if dist.is_main:
+        model_dir = cfg.out / "model"
+        model.save_pretrained(model_dir)  # type: ignore[operator]
+        log = {
+            "config": cfg.to_json(),
+            "world_size": dist.world_size,
+            "device": str(device),
+            "steps": step,
+            "steps_per_epoch": steps_per_epoch,
+            "frames": len(frames),
+            "losses": losses,
+            "lrs": lrs,
+            "seconds": time.perf_counter() - started,
+        }
+        (cfg.out / "train_log.json").write_text(json.dumps(log, indent=1), encoding="utf-8")
+    return TrainResult(
+        model=model,
+        losses=losses,
+        steps=step,
+        out=cfg.out,
+        model_dir=model_dir,
+        seconds=time.perf_counter() - started,
+    )
+
+
+def with_overrides(cfg: TrainConfig, **changes: Any) -> TrainConfig:
+    """``dataclasses.replace`` that re-validates (convenience for scripts)."""
+    return replace(cfg, **changes).validated()

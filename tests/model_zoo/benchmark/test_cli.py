@@ -1,0 +1,77 @@
+"""The benchmark verbs end to end: train → evaluate → leaderboard, and one-line errors."""
+
+from __future__ import annotations
+
+import json
+
+from tomd_datasets.cli import main
+
+
+def test_train_evaluate_leaderboard(tiny_repo, tmp_path, capsys):
+    run = tmp_path / "run"
+    assert (
+        main(
+            [
+                "train",
+                "dmf_mixed_rgb_rgdd",
+                str(tiny_repo),
+                "--out",
+                str(run),
+                "--tiny",
+                "--size",
+                "32x18",
+                "--batch-size",
+                "4",
+                "--max-steps",
+                "2",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    assert "2 steps" in capsys.readouterr().out
+    result = tmp_path / "r.json"
+    assert (
+        main(
+            [
+                "evaluate",
+                str(tiny_repo),
+                "--weights",
+                str(run / "model"),
+                "--size",
+                "32x18",
+                "--out",
+                str(result),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    out = capsys.readouterr().out
+    assert "dmf_mixed_rgb_rgdd on annotated/test (9 frames, metric 1.0)" in out
+    saved = json.loads(result.read_text())
+    assert saved["submission"]["weights"] == str(run / "model")
+    assert (
+        main(["leaderboard", str(result), "--data", str(tiny_repo), "--out", str(tmp_path / "lb")])
+        == 0
+    )
+    assert "| Mixed | RGB | rgD_d | dmf_mixed_rgb_rgdd |" in capsys.readouterr().out
+    assert {p.name for p in (tmp_path / "lb").iterdir()} == {
+        "leaderboard.md",
+        "table3.csv",
+        "table4.csv",
+        "ranking.csv",
+    }
+    # a result on another split is refused in one line, exit 2
+    assert main(["leaderboard", str(result), "--split", "validation"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("tomd leaderboard: error:")
+    assert "wrong split" in err
+    assert "\n" not in err
+
+
+def test_evaluate_needs_something_to_score(tiny_repo, capsys):
+    assert main(["evaluate", str(tiny_repo)]) == 2
+    assert "nothing to score" in capsys.readouterr().err
+    assert main(["evaluate", str(tiny_repo), "--predictions", "/nonexistent/dir"]) == 2
+    assert "no such predictions folder" in capsys.readouterr().err

@@ -1,0 +1,182 @@
+"""Training: the loss goes down, resume continues exactly, augmentation keeps modalities aligned."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from model_zoo.benchmark import (
+    CheckpointError,
+    DistEnv,
+    TrainConfig,
+    TrainingError,
+    augment_sample,
+    poly_lr,
+    train,
+)
+
+MODEL = "dmf_mixed_rgb_rgdd"
+
+
+def _cfg(repo, out, **over):
+    base = dict(
+        model=MODEL,
+        data=str(repo),
+        out=out,
+        size=(32, 18),
+        tiny=True,
+        batch_size=4,
+        max_steps=3,
+        lr=0.05,
+        progress=False,
+        gain=None,
+        hflip=False,
+    )
+    base.update(over)
+    return TrainConfig(**base)
+
+
+def test_tiny_run_lowers_the_loss(tiny_repo, tmp_path):
+    # one fixed batch, no augmentation, no weight decay: the loss must fall step after step
+    res = train(
+        _cfg(
+            tiny_repo, tmp_path / "run", limit=4, max_steps=6, weight_decay=0.0, schedule="constant"
+        )
+    )
+    assert len(res.losses) == 6
+    assert res.losses[-1] < 0.9 * res.losses[0]
+    assert (tmp_path / "run" / "model" / "model.safetensors").is_file()
+    log = json.loads((tmp_path / "run" / "train_log.json").read_text())
+    assert log["steps"] == 6
+    assert log["losses"] == res.losses
+    import model_zoo
+
+    again = model_zoo.from_pretrained(tmp_path / "run" / "model")
+    for k, v in res.model.state_dict().items():
+        assert torch.equal(again.state_dict()[k], v), k
+
+
+def test_resume_continues_from_the_checkpoint(tiny_repo, tmp_path):
+    # three steps straight vs. a run killed after step 2 and resumed: same weights, same losses
+    full = train(_cfg(tiny_repo, tmp_path / "full", hflip=True, gain=(0.8, 1.2)))
+
+    class Stop(Exception):
+        pass
+
+    def stop(step, _loss):
+        if step == 2:
+            raise Stop
+
+    cut = _cfg(tiny_repo, tmp_path / "cut", hflip=True, gain=(0.8, 1.2), checkpoint_every=1)
+    with pytest.raises(Stop):
+        train(cut, on_step=stop)
+    ckpt = torch.load(tmp_path / "cut" / "checkpoints" / "last.pt", weights_only=True)
+    assert ckpt["step"] == 2
+    resumed = train(
+        _cfg(
+            tiny_repo,
+            tmp_path / "cut",
+            hflip=True,
+            gain=(0.8, 1.2),
+            checkpoint_every=1,
+            resume=True,
+        )
+    )
+    assert resumed.steps == 3
+    assert resumed.losses == pytest.approx(full.losses, rel=1e-5)
+    for k, v in full.model.state_dict().items():
+        assert torch.allclose(resumed.model.state_dict()[k].float(), v.float(), atol=1e-6), k
+
+
+def test_resume_refuses_another_run(tiny_repo, tmp_path):
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        train(_cfg(tiny_repo, tmp_path / "none", resume=True))
+    train(_cfg(tiny_repo, tmp_path / "a", max_steps=1))
+    with pytest.raises(CheckpointError, match="batch_size"):
+        train(_cfg(tiny_repo, tmp_path / "a", max_steps=2, batch_size=2, resume=True))
+
+
+def test_bad_settings(tiny_repo, tmp_path):
+    with pytest.raises(TrainingError, match="batch size"):
+        _cfg(tiny_repo, tmp_path, batch_size=0).validated()
+    with pytest.raises(TrainingError, match="fewer than the batch size"):
+        train(_cfg(tiny_repo, tmp_path / "b", limit=3, batch_size=4))
+    from tomd_datasets.errors import ModelError
+
+    with pytest.raises(ModelError, match="unknown model"):
+        _cfg(tiny_repo, tmp_path, model="nope").validated()
+
+
+def test_augmentation_keeps_modalities_aligned():
+    g = torch.Generator().manual_seed(0)
+    h, w = 6, 7
+    rgb = torch.randint(1, 200, (3, h, w), generator=g, dtype=torch.uint8)
+    depth = torch.rand(1, h, w, generator=g) * 30
+    rg = (rgb.double() / rgb.double().sum(0, keepdim=True))[:2]
+    sample = {
+        "rgb": rgb,
+        "dense_depth": depth,
+        "rgd_d": torch.cat([rg.float(), depth]),
+        "mask": (depth[0] > 15).long(),
+        "intrinsics": torch.tensor([[50.0, 0, 3.0], [0, 50.0, 3.5], [0, 0, 1]]),
+    }
+    flipped = 0
+    for seed in range(12):
+        out = augment_sample(sample, torch.Generator().manual_seed(seed), gain=(0.5, 0.9))
+        is_flip = torch.equal(out["dense_depth"], depth.flip(-1))
+        assert is_flip or torch.equal(out["dense_depth"], depth)
+        flipped += is_flip
+        # the mask moves with the depth, rgD's depth with the depth
+        assert torch.equal(out["mask"], (out["dense_depth"][0] > 15).long())
+        assert torch.equal(out["rgd_d"][2:], out["dense_depth"])
+        # rgD's chromaticity is that of the augmented RGB
+        x = out["rgb"].double()
+        assert torch.allclose(out["rgd_d"][:2].double(), x[:2] / x.sum(0, keepdim=True), atol=1e-6)
+        assert out["rgb"].float().mean() < rgb.float().mean()  # the gain darkened it
+        # K: one-based origin, column j <-> W-1-j, so cx -> W + 1 - cx
+        want_cx = w + 1 - 3.0 if is_flip else 3.0
+        assert float(out["intrinsics"][0, 2]) == pytest.approx(want_cx)
+    assert 0 < flipped < 12
+
+
+def test_poly_schedule_and_dist_env():
+    assert poly_lr(0.01, 0, 100) == 0.01
+    assert poly_lr(0.01, 50, 100) == pytest.approx(0.01 * 0.5**0.9)
+    assert poly_lr(0.01, 100, 100) == 0.0
+    assert DistEnv.from_env({}) == DistEnv(0, 1, 0, False)
+    env = DistEnv.from_env({"RANK": "1", "WORLD_SIZE": "2", "LOCAL_RANK": "1"})
+    assert env.distributed
+    assert not env.is_main
+    assert env.local_rank == 1
+    with pytest.raises(TrainingError, match="torchrun"):
+        DistEnv.from_env({"RANK": "2", "WORLD_SIZE": "2"})
+
+
+def test_ddp_code_path_world_size_one(tiny_repo, tmp_path, monkeypatch):
+    # torchrun's variables for one process: gloo group + DistributedDataParallel; the
+    # result must equal the plain run's, and the group is torn down afterwards
+    import socket
+
+    import torch.distributed as tdist
+
+    plain = train(_cfg(tiny_repo, tmp_path / "plain", max_steps=2, device="cpu"))
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = {
+        "RANK": "0",
+        "WORLD_SIZE": "1",
+        "LOCAL_RANK": "0",
+        "MASTER_ADDR": "127.0.0.1",
+        "MASTER_PORT": str(port),
+    }
+    for k, v in env.items():
+        monkeypatch.setenv(k, v)
+    assert DistEnv.from_env().distributed
+    ddp = train(_cfg(tiny_repo, tmp_path / "ddp", max_steps=2, device="cpu"))
+    assert not tdist.is_initialized()
+    assert ddp.losses == pytest.approx(plain.losses, rel=1e-5)
+    assert (tmp_path / "ddp" / "model" / "model.safetensors").is_file()
+    assert not isinstance(ddp.model, torch.nn.parallel.DistributedDataParallel)

@@ -1,0 +1,48 @@
+"""`tomd demo` end to end, at a reduced size (the full demo is timed by hand; see the README)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+pytest.importorskip("torch")
+pytest.importorskip("matplotlib")
+
+
+@pytest.mark.slow
+def test_demo_small(tmp_path, capsys):
+    from tomd_datasets.cli import main
+
+    out = tmp_path / "demo"
+    argv = [
+        "demo",
+        str(out),
+        "--duration",
+        "3",
+        "--image-size",
+        "64x36",
+        "--size",
+        "32x18",
+        "--epochs",
+        "1",
+        "--batch-size",
+        "4",
+        "--quiet",
+    ]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert "(a) low (0-100 lux)" in text
+    assert "(d) summary" in text
+    for name in ("dmf_none_rgb_rgb", "dmf_mixed_rgb_rgdd"):
+        assert (out / "models" / name / "model.safetensors").is_file()
+        result = json.loads((out / "results" / f"{name}.json").read_text())
+        assert set(result["by_illumination"]) == {"low", "medium", "high"}
+        assert result["dataset"]["frames"] == result["dataset"]["num_examples"] == 9
+    assert {p.name for p in (out / "figures").iterdir()} == {
+        "predictions.png",
+        "lidar_on_image.png",
+        "lux_over_time.png",
+        "iou_vs_lux.png",
+    }
+    assert (out / "leaderboard" / "leaderboard.md").is_file()
