@@ -353,8 +353,11 @@ def assemble_frames(
             buf.prune(oldest - tol.stream_ns(s), keep_last=s is Stream.CMD_VEL)
 
     for n, sample in enumerate(source.samples(streams, start_ns=read_start, stop_ns=read_stop)):
-        rep.messages[sample.stream.value] = rep.messages.get(sample.stream.value, 0) + 1
         t = sample.timestamp_ns
+        if in_window(t):
+            # the margin around a window is read by its neighbours too: count each
+            # message in the one window its stamp lies in, so shard reports add up
+            rep.messages[sample.stream.value] = rep.messages.get(sample.stream.value, 0) + 1
         if sample.stream is Stream.LIDAR:
             if in_window(t):
                 pending.append(sample)

@@ -25,6 +25,7 @@ Files read by :func:`parse_calibration` (format detected from the text):
 from __future__ import annotations
 
 import json
+import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -301,8 +302,10 @@ def parse_calibration(text: str, *, source: str = "calibration") -> Calibration:
         if stripped.startswith("{"):
             try:
                 data = json.loads(stripped)
-            except json.JSONDecodeError:
+            except ValueError:  # not JSON (or an integer over Python's digit limit)
                 segs = _segments(stripped)
+            except RecursionError as err:
+                raise CalibrationError("JSON is nested too deeply") from err
             else:
                 segs = _flatten_mapping(data)
         else:
@@ -322,6 +325,8 @@ def parse_calibration(text: str, *, source: str = "calibration") -> Calibration:
         kwargs["distortion"] = segs["distortion"]
     if "image_size" in segs:
         w, h = segs["image_size"]
+        if not all(math.isfinite(v) and v == int(v) and 0 < v < 1 << 20 for v in (w, h)):
+            raise CalibrationError(f"{source}: image_size {w:g}x{h:g} is not two pixel counts")
         kwargs["image_size"] = (int(w), int(h))
     if "baseline" in segs:
         kwargs["baseline"] = float(segs["baseline"][0])
@@ -341,7 +346,7 @@ def _flatten_mapping(data: object) -> dict[str, list[float]]:
             continue
         try:
             out[key] = [float(x) for x in np.asarray(v, dtype=np.float64).ravel()]
-        except (TypeError, ValueError) as err:
+        except (TypeError, ValueError, OverflowError, RecursionError) as err:
             raise CalibrationError(f"{k} is not numeric") from err
     return out
 
@@ -365,8 +370,15 @@ def load_calibration(path: str | Path) -> Calibration:
         import yaml
 
         try:
+            # aliases let a few bytes of YAML expand exponentially when re-serialised
+            # ("billion laughs"); a calibration never needs them
+            if any(isinstance(ev, yaml.AliasEvent) for ev in yaml.parse(text, yaml.SafeLoader)):
+                raise CalibrationError(f"{p}: YAML aliases (*name) are not accepted")
             data = yaml.safe_load(text)
+            blob = json.dumps(data, default=list)
         except yaml.YAMLError as err:
             raise CalibrationError(f"{p}: invalid YAML ({err})") from err
-        return parse_calibration(json.dumps(data, default=list), source=str(p))
+        except (TypeError, ValueError, RecursionError) as err:  # dates, sets, deep nesting
+            raise CalibrationError(f"{p}: YAML holds values that are not numbers ({err})") from err
+        return parse_calibration(blob, source=str(p))
     return parse_calibration(text, source=str(p))

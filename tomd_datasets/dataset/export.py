@@ -390,6 +390,16 @@ def _read_info(out: Path) -> dict[str, Any] | None:
     return data if isinstance(data, dict) else None
 
 
+def _publishing(out: Path) -> bool:
+    """True when ``out``'s card is the stand-in of an unfinished publish."""
+    card = out / schema.CARD_FILE
+    try:
+        with card.open(encoding="utf-8", errors="replace") as f:
+            return schema.is_incomplete_card(f.read(512))
+    except OSError:
+        return False
+
+
 def _check_out(out: Path, fingerprint: str, opts: ConvertOptions) -> bool:
     """True when ``out`` already holds this very conversion (nothing to do)."""
     if out.exists() and not out.is_dir():
@@ -398,6 +408,10 @@ def _check_out(out: Path, fingerprint: str, opts: ConvertOptions) -> bool:
         return False
     info = _read_info(out)
     entries = sorted(p.name for p in out.iterdir() if p.name != schema.WORK_DIR)
+    if _publishing(out):
+        # a conversion killed while publishing: its data/ may be old, new or absent,
+        # and load_dataset refuses the folder; redo the publish
+        return False
     if info is None:
         if entries:
             raise OutputExistsError(
@@ -1000,14 +1014,17 @@ def _info(
 def _publish(
     out: Path, staging: Path, info: dict[str, Any], card: str, work_root: Path | None
 ) -> None:
-    """Move staged data into ``out``, then the info, then the card (last: it makes the repo)."""
+    """Move staged data into ``out``, then the info, then the card (last: it makes the repo).
+
+    The card is first replaced by :data:`~.schema.INCOMPLETE_CARD`: with no card
+    at all, ``datasets`` would infer splits from ``data/``'s file names (every
+    config's ``train-*`` as one split); with the stand-in, ``load_dataset`` fails
+    cleanly until the real card lands, and a rerun knows to redo the publish.
+    """
     out.mkdir(parents=True, exist_ok=True)
     trash = out / schema.WORK_DIR / "trash"
     shutil.rmtree(trash, ignore_errors=True)
-    old_card = out / schema.CARD_FILE
-    if old_card.exists():
-        # no card, no dataset: a crash from here on leaves nothing load_dataset would read
-        old_card.unlink()
+    atomic_write_text(out / schema.CARD_FILE, schema.INCOMPLETE_CARD)
     data = out / schema.DATA_DIR
     if data.exists():
         trash.mkdir(parents=True, exist_ok=True)

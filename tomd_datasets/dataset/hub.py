@@ -15,13 +15,40 @@ from tomd_datasets.dataset import schema
 from tomd_datasets.dataset._errors import RepoIdError, RepositoryNotFoundError
 from tomd_datasets.errors import DatasetError
 
-__all__ = ["REPO_ID", "check_repo_id", "download", "push"]
+__all__ = ["REPO_ID", "REVISION", "check_repo_id", "check_revision", "download", "push"]
 
 #: ``ORG/NAME`` as the Hub accepts it: letters, digits, ``-``, ``_``, ``.``;
 #: no leading/trailing ``-``/``.``, no ``--`` or ``..``; at most 96 characters.
 REPO_ID = re.compile(
-    r"^(?!.*(?:--|\.\.))[A-Za-z0-9](?:[\w.-]*[A-Za-z0-9])?/[A-Za-z0-9_](?:[\w.-]*[\w])?$"
+    r"^(?!.*(?:--|\.\.))[A-Za-z0-9](?:[\w.-]*[A-Za-z0-9])?/[A-Za-z0-9_](?:[\w.-]*[\w])?$",
+    re.ASCII,  # the Hub takes ASCII only: without this, \w accepts "²" or "é"
 )
+
+
+#: A branch, tag (git ref name rules, ``refs/pr/N`` included) or a commit id: letters,
+#: digits, ``.``, ``_``, ``-`` and ``/`` between components; no component starts
+#: with ``.`` or ``-``; no ``..``; at most 255 characters.
+REVISION = re.compile(r"^(?!.*\.\.)(?!.*\.lock(?:/|$))[\w][\w.-]*(?:/[\w][\w.-]*)*$", re.ASCII)
+
+
+def check_revision(revision: str | None) -> str | None:
+    """Return ``revision`` (``None`` = the default branch) if it is a plausible Hub revision.
+
+    It is sent in URLs and, on download, becomes part of a cache path, so
+    anything that is not a git ref name or commit id (``..``, a leading ``/``,
+    whitespace, control characters) is refused before any request.
+
+    Raises:
+        RepoIdError: naming the revision and the rule.
+    """
+    if revision is None:
+        return None
+    if not isinstance(revision, str) or len(revision) > 255 or not REVISION.fullmatch(revision):
+        raise RepoIdError(
+            f"revision {revision!r} is not a branch, tag or commit id: use letters, digits, "
+            "'.', '_', '-' and '/' between names, no '..', at most 255 characters"
+        )
+    return revision
 
 
 def check_repo_id(repo_id: str) -> str:
@@ -34,7 +61,7 @@ def check_repo_id(repo_id: str) -> str:
         raise RepoIdError(
             f"repository id {repo_id!r} must be ORG/NAME (one slash), e.g. my-lab/tomd"
         )
-    if len(repo_id) > 96 or not REPO_ID.match(repo_id):
+    if len(repo_id) > 96 or not REPO_ID.fullmatch(repo_id):
         raise RepoIdError(
             f"repository id {repo_id!r} is not a valid ORG/NAME: use letters, digits, '-', '_' "
             "and '.', starting and ending with a letter or digit, at most 96 characters"
@@ -49,7 +76,8 @@ def _check_local(folder: Path) -> None:
         raise RepositoryNotFoundError(f"{folder}: no such folder")
     info = read_info(folder)
     check_format_version(info, str(folder))
-    if not (folder / schema.CARD_FILE).is_file():
+    card = folder / schema.CARD_FILE
+    if not card.is_file() or schema.is_incomplete_card(card.read_text("utf-8", "replace")):
         raise RepositoryNotFoundError(
             f"{folder}: no {schema.CARD_FILE}: the conversion did not finish; rerun tomd convert"
         )
@@ -73,7 +101,7 @@ def push(
         The commit id on the Hub.
 
     Raises:
-        RepoIdError: ``repo_id`` is not ``ORG/NAME``.
+        RepoIdError: ``repo_id`` is not ``ORG/NAME``, or ``revision`` is not a revision.
         RepositoryNotFoundError: ``folder`` is not a complete conversion.
         FormatVersionError: ``folder`` is in a format this release cannot read.
         DatasetError: the Hub refused the upload (the Hub's message included).
@@ -82,6 +110,7 @@ def push(
     from huggingface_hub.errors import HfHubHTTPError
 
     check_repo_id(repo_id)
+    check_revision(revision)
     root = Path(folder)
     _check_local(root)
     api = HfApi(token=token)
@@ -113,13 +142,14 @@ def download(
     """Download a dataset repository (``snapshot_download``) and return its folder.
 
     Raises:
-        RepoIdError: ``repo_id`` is not ``ORG/NAME``.
+        RepoIdError: ``repo_id`` is not ``ORG/NAME``, or ``revision`` is not a revision.
         RepositoryNotFoundError: the Hub has no such dataset.
     """
     from huggingface_hub import snapshot_download
     from huggingface_hub.errors import RepositoryNotFoundError as HubMissing
 
     check_repo_id(repo_id)
+    check_revision(revision)
     try:
         path = snapshot_download(
             repo_id,

@@ -54,6 +54,8 @@ __all__ = [
     "ILLUMINATION_NAMES",
     "IMAGE_COLUMNS",
     "IMU",
+    "INCOMPLETE_CARD",
+    "INCOMPLETE_KEY",
     "INFO_FILE",
     "LEFT",
     "LEFT_TIMESTAMP",
@@ -79,6 +81,7 @@ __all__ = [
     "WORK_DIR",
     "features",
     "group_glob",
+    "is_incomplete_card",
     "parse_version",
     "shard_path",
     "split_name",
@@ -111,6 +114,31 @@ DATA_DIR: Final = "data"
 WORK_DIR: Final = ".tomd-work"
 #: Key of the Parquet schema metadata that holds format version, config and group.
 PARQUET_METADATA_KEY: Final = "tomd"
+#: YAML key that marks :data:`INCOMPLETE_CARD`.
+INCOMPLETE_KEY: Final = "tomd_incomplete"
+#: The card that stands in while ``data/`` is being replaced. Without any card
+#: ``datasets`` infers splits from file names and would load every config's
+#: ``train-*`` files as one split; this one names a config whose files never
+#: exist, so ``load_dataset`` fails cleanly until the real card replaces it.
+INCOMPLETE_CARD: Final = f"""---
+{INCOMPLETE_KEY}: true
+configs:
+- config_name: incomplete
+  data_files:
+  - split: train
+    path: {WORK_DIR}/incomplete/none-*.parquet
+---
+
+# Conversion in progress
+
+`tomd convert` is writing this folder, or was interrupted while doing so: rerun the
+same command to finish it.
+"""
+
+
+def is_incomplete_card(text: str) -> bool:
+    """True when a card's text is :data:`INCOMPLETE_CARD` (an unfinished conversion)."""
+    return f"\n{INCOMPLETE_KEY}: true\n" in text[:512]
 
 
 def shard_path(config: str, group: str, index: int, count: int) -> str:

@@ -26,10 +26,12 @@ from __future__ import annotations
 import csv
 import heapq
 import io
+import math
 import os
 import re
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
+from tokenize import TokenError
 from types import TracebackType
 from typing import Any
 
@@ -59,6 +61,8 @@ __all__ = [
 _INT = re.compile(r"^\d{1,20}$")
 _DEC = re.compile(r"^(\d{1,12})[._](\d{1,9})$")
 _MAX_CSV_BYTES = 2 << 30
+_INT64_MAX = 2**63 - 1
+_NPY_MAGIC = b"\x93NUMPY"
 _IMAGE_EXT = {".png", ".jpg", ".jpeg"}
 
 _CLOUD_DTYPE = np.dtype(
@@ -74,8 +78,15 @@ def parse_timestamp(text: str) -> int:
     Exponent forms (``1.7e+09``) are accepted at float precision.
 
     Raises:
-        DecodeError: the text is not a timestamp.
+        DecodeError: the text is not a timestamp, or lies past 2262 (int64 ns).
     """
+    t = _parse_timestamp(text)
+    if t > _INT64_MAX:
+        raise DecodeError(f"{text!r} is past the int64 nanosecond range (year 2262)")
+    return t
+
+
+def _parse_timestamp(text: str) -> int:
     s = text.strip()
     if _INT.match(s):
         v = int(s)
@@ -96,7 +107,7 @@ def parse_timestamp(text: str) -> int:
         raise DecodeError(f"{text!r} is not a timestamp") from None
     if not np.isfinite(f) or f < 0 or f > 1e19:
         raise DecodeError(f"{text!r} is not a timestamp")
-    return parse_timestamp(str(int(f))) if f >= 1e11 else round(f * 1e9)
+    return _parse_timestamp(str(int(f))) if f >= 1e11 else round(f * 1e9)
 
 
 def _norm(name: str) -> str:
@@ -164,9 +175,16 @@ class CsvTable:
         si = self.find("header_stamp_secs", "header_stamp_sec", "secs", "sec")
         ni = self.find("header_stamp_nsecs", "header_stamp_nanosec", "nsecs", "nanosec")
         if si is not None and ni is not None:
-            s = self.floats(si).astype(np.int64)
-            n = self.floats(ni).astype(np.int64)
-            return s * 1_000_000_000 + n
+            s, n = self.floats(si), self.floats(ni)
+            # the cast below is undefined for NaN, inf or values past int64: refuse them
+            bad = ~(np.isfinite(s) & np.isfinite(n) & (s >= 0) & (s < 2**32) & (n >= 0))
+            bad |= n >= 1e9
+            if bad.any():
+                r = int(np.argmax(bad))
+                raise DecodeError(
+                    f"{self.path}: row {r + 2}: secs {s[r]!r} / nsecs {n[r]!r} is not a timestamp"
+                )
+            return s.astype(np.int64) * 1_000_000_000 + n.astype(np.int64)
         raise DecodeError(
             f"{self.path}: no timestamp column (expected header.stamp, timestamp, time, stamp "
             f"or secs+nsecs); columns are {', '.join(self.header) or 'none'}"
@@ -206,7 +224,13 @@ def read_csv_table(path: Path) -> CsvTable:
         rows = [ln.split() for ln in lines[1:] if ln.strip()]
     else:
         reader = csv.reader(io.StringIO("\n".join(lines)), delimiter=delim)
-        all_rows = [r for r in reader if r and any(c.strip() for c in r)]
+        try:
+            all_rows = [r for r in reader if r and any(c.strip() for c in r)]
+        except csv.Error as err:  # a NUL byte, a field over the csv module's size limit
+            where = f"line {reader.line_num}"
+            raise DecodeError(f"{path}: not a readable CSV ({where}: {err})") from err
+        if not all_rows:
+            raise DecodeError(f"{path}: empty CSV (no header row)")
         header, rows = all_rows[0], all_rows[1:]
     norm = [_norm(h) for h in header]
     if any(h[:1].isdigit() or h[:1] == "-" for h in norm if h):
@@ -251,7 +275,7 @@ def _gnss_rows(t: CsvTable, notes: list[str]) -> list[Any]:
         notes.append(f"{t.path}: no fix status column; status 0 (fix) assumed")
         status = np.zeros(len(t))
     else:
-        status = t.floats(si)
+        status = _small_ints(t, si, -128, 127)  # NavSatStatus.status is int8
     cov_cols = [
         t.find(f"position_covariance{i}", f"position_covariance_{i}", f"covariance_{i}")
         for i in range(9)
@@ -261,7 +285,7 @@ def _gnss_rows(t: CsvTable, notes: list[str]) -> list[Any]:
     else:
         cov = np.zeros((len(t), 9))
     ci = t.find("position_covariance_type", "covariance_type")
-    ctype = t.floats(ci) if ci is not None else np.zeros(len(t))
+    ctype = _small_ints(t, ci, 0, 255) if ci is not None else np.zeros(len(t))
     return [
         GnssFix(
             float(lat[i]),
@@ -275,9 +299,28 @@ def _gnss_rows(t: CsvTable, notes: list[str]) -> list[Any]:
     ]
 
 
+def _small_ints(t: CsvTable, col: int, lo: int, hi: int) -> npt.NDArray[np.float64]:
+    """A column of small integer codes (fix status, covariance type), range-checked."""
+    vals = t.floats(col)
+    bad = ~(np.isfinite(vals) & (vals == np.round(vals)) & (vals >= lo) & (vals <= hi))
+    if bad.any():
+        r = int(np.argmax(bad))
+        raise DecodeError(
+            f"{t.path}: row {r + 2}, column {t.header[col]}: {vals[r]!r} is not an integer "
+            f"in {lo}..{hi}"
+        )
+    return vals
+
+
 def _lux_rows(t: CsvTable) -> list[Any]:
     col = t.need("lux", "lux", "illuminance", "data", "value", "light")
     vals = t.floats(col)
+    bad = ~(np.isfinite(vals) & (vals >= 0))
+    if bad.any():  # illuminance is finite and >= 0; anything else is a corrupt cell
+        r = int(np.argmax(bad))
+        raise DecodeError(
+            f"{t.path}: row {r + 2}, column {t.header[col]}: {vals[r]!r} is not a lux reading"
+        )
     return [float(v) for v in vals]
 
 
@@ -297,8 +340,11 @@ def load_cloud_npy(path: Path) -> PointCloud:
     structured arrays with x, y, z fields.
 
     Raises:
-        DecodeError: not a readable npy, pickled objects, or an unknown shape.
+        DecodeError: not a readable npy, pickled objects, an unknown shape, or a
+            header whose shape and dtype disagree with the file's size (checked
+            before anything is allocated).
     """
+    _check_npy_size(path)
     try:
         arr = np.load(path, allow_pickle=False)
     except (ValueError, OSError, EOFError) as err:
@@ -325,6 +371,40 @@ def load_cloud_npy(path: Path) -> PointCloud:
     if flat.shape[1] >= 4:
         pts["intensity"] = flat[:, 3]
     return PointCloud(pts, h, w)
+
+
+def _check_npy_size(path: Path) -> None:
+    """Refuse an ``.npy`` whose header's shape × itemsize is not the payload's size.
+
+    ``np.load`` allocates what the header declares before it reads: a 100-byte
+    file claiming ``(10**12,)`` floats would ask for 4 TB.
+    """
+    from numpy.lib import format as npy
+
+    try:
+        with path.open("rb") as f:
+            if f.read(len(_NPY_MAGIC)) != _NPY_MAGIC:
+                return  # not an npy: np.load refuses it (pickle, zip) without allocating
+            f.seek(0)
+            version = npy.read_magic(f)
+            if version == (1, 0):
+                shape, _, dtype = npy.read_array_header_1_0(f)
+            elif version in ((2, 0), (3, 0)):
+                shape, _, dtype = npy.read_array_header_2_0(f)
+            else:
+                raise DecodeError(f"{path}: unsupported .npy format version {version}")
+            payload = path.stat().st_size - f.tell()
+    except (ValueError, OSError, EOFError, SyntaxError, TypeError, TokenError) as err:
+        # numpy parses the header with ast/tokenize: a damaged one raises any of these
+        raise DecodeError(f"{path}: not a readable .npy point cloud ({err})") from err
+    if dtype.hasobject:
+        raise DecodeError(f"{path}: not a readable .npy point cloud (it holds Python objects)")
+    need = math.prod(int(n) for n in shape) * dtype.itemsize
+    if need != payload:
+        raise DecodeError(
+            f"{path}: .npy header declares {shape} {dtype} ({need} bytes) but the file "
+            f"holds {payload} bytes of data"
+        )
 
 
 def _load_image(path: Path) -> npt.NDArray[np.uint8]:

@@ -18,6 +18,8 @@ Decoding, by message type (dispatch is on the connection's type, never on size):
 
 from __future__ import annotations
 
+import bz2
+import os
 import struct
 import tempfile
 from collections.abc import Callable, Iterator, Sequence
@@ -51,11 +53,27 @@ from tomd_datasets.sources.records import (
 )
 from tomd_datasets.sources.topicmap import TopicInfo, TopicMap, default_topic_map
 
-__all__ = ["MAX_MESSAGE_BYTES", "BagSource", "cloud_dtype", "decode_image_msg", "is_ros1_bag"]
+__all__ = [
+    "MAX_MESSAGE_BYTES",
+    "BagSource",
+    "check_ros1_layout",
+    "cloud_dtype",
+    "decode_image_msg",
+    "decompress_bounded",
+    "is_ros1_bag",
+]
 
 #: Largest message accepted (a raw 1920×1200 bgra8 image is 9.2 MB, a 128×2048
 #: cloud 12.6 MB). Larger ones are refused rather than decoded.
 MAX_MESSAGE_BYTES = 256 << 20
+
+#: Slack over :data:`MAX_MESSAGE_BYTES` for one ROS1 chunk: a writer closes a chunk
+#: once it passes its threshold (rosbag: 768 KiB, rosbags: 1 MiB), so a chunk holds
+#: at most the threshold plus one message.
+_CHUNK_SLACK = 16 << 20
+#: A ROS1 record header is a few hundred bytes (a connection's data ~10 kB).
+_MAX_RECORD_HEADER = 1 << 20
+_ROS1_MAGIC = b"#ROSBAG V2.0\n"
 
 _PF_TYPES: dict[int, str] = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 _NUMERIC = {
@@ -72,6 +90,21 @@ _NUMERIC = {
 }
 _LUX_FIELD_PREFERENCE = ("lux", "illuminance", "value", "data")
 _BAG_ERRORS = (AnyReaderError, Reader1Error, Reader2Error)
+# What rosbags lets escape on damaged input besides its own errors (found by
+# tests/reliability/test_fuzz_bags.py): bad lengths and fields, failed asserts on
+# index layout and stamps, lz4's RuntimeError, bz2's OSError.
+_BACKEND_ERRORS = (
+    struct.error,
+    ValueError,
+    KeyError,
+    IndexError,
+    EOFError,
+    OSError,
+    AssertionError,
+    RuntimeError,
+    OverflowError,
+    SerdeError,
+)
 
 
 def cloud_dtype(fields: Sequence[Any], point_step: int, is_bigendian: bool) -> np.dtype[Any]:
@@ -173,6 +206,14 @@ def _decode_compressed(msg: Any) -> npt.NDArray[np.uint8]:
     return np.asarray(cv2.cvtColor(img, cv2.COLOR_BGR2RGB), dtype=np.uint8)
 
 
+def _lux_value(v: Any) -> float:
+    """A lux reading; NaN, infinite or negative is a corrupt message, not a light level."""
+    lux = float(v)
+    if not np.isfinite(lux) or lux < 0:
+        raise DecodeError(f"lux reading {lux!r} is not a finite, non-negative illuminance")
+    return lux
+
+
 def _vec3(v: Any) -> tuple[float, float, float]:
     return (float(v.x), float(v.y), float(v.z))
 
@@ -255,6 +296,9 @@ class BagSource:
         for p in self.paths:
             if not p.exists():
                 raise SourceNotFoundError(f"{p}: no such bag")
+        # rosbags trusts every length in a ROS1 file (an absurd one allocates that
+        # many bytes); check them all against the file before it reads any
+        chunk_sizes = {p: check_ros1_layout(p) for p in self.paths if is_ros1_bag(p)}
         try:
             reader = AnyReader(self._reader_paths())
             reader.open()
@@ -262,11 +306,13 @@ class BagSource:
             raise SourceNotFoundError(f"{self.name}: {err}") from err
         except _BAG_ERRORS as err:
             raise _wrap_bag_error(self.name, err) from err
-        except (struct.error, ValueError, KeyError, UnicodeDecodeError) as err:
+        except _BACKEND_ERRORS as err:
             raise BagDamagedError(
-                f"{self.name}: bag header or index is corrupt ({err}); try `tomd salvage`"
+                f"{self.name}: bag header or index is corrupt "
+                f"({type(err).__name__}: {err}); try `tomd salvage`"
             ) from err
         self._reader = reader
+        _cap_chunks(reader, [chunk_sizes.get(p) for p in self.paths])
         try:
             counts: dict[str, int] = {}
             types: dict[str, str] = {}
@@ -365,11 +411,11 @@ class BagSource:
         if stream is Stream.CMD_VEL:
             return lambda raw: _decode_twist(msg(raw))
         if mt.endswith("/Illuminance"):
-            return lambda raw: float(msg(raw).illuminance)
+            return lambda raw: _lux_value(msg(raw).illuminance)
         field = self._numeric_field(mt)
         if field is None:
             raise StreamError(f"{self.name}: lux topic {info.topic} ({mt}) has no numeric field")
-        return lambda raw: float(getattr(msg(raw), field))
+        return lambda raw: _lux_value(getattr(msg(raw), field))
 
     def _stamp(self, raw: bytes, msgtype: str, bag_time: int) -> int:
         kind = self._stamp_kind.get(msgtype)
@@ -420,7 +466,7 @@ class BagSource:
                 return
             except _BAG_ERRORS as err:
                 raise _wrap_bag_error(self.name, err) from err
-            except (struct.error, ValueError, KeyError, EOFError, OSError) as err:
+            except _BACKEND_ERRORS as err:
                 raise BagDamagedError(
                     f"{self.name}: bag data is corrupt ({type(err).__name__}: {err}); "
                     "try `tomd salvage`"
@@ -452,6 +498,234 @@ def is_ros1_bag(path: Path) -> bool:
         return False
 
 
+class _Ros1File:
+    """Bounded reads of a ROS1 file: every length is checked against what is left."""
+
+    def __init__(self, f: Any, size: int, name: str) -> None:
+        self.f, self.size, self.name = f, size, name
+
+    def fail(self, what: str) -> BagDamagedError:
+        return BagDamagedError(
+            f"{self.name}: {what} at byte {self.f.tell()} of {self.size}; "
+            f"the bag is damaged (rebuild it with `tomd salvage {self.name} FIXED.bag`)"
+        )
+
+    def u32(self, what: str) -> int:
+        raw = self.f.read(4)
+        if len(raw) < 4:
+            raise self.fail(f"{what} length is cut off")
+        return int.from_bytes(raw, "little")
+
+    def take(self, n: int, what: str, limit: int | None = None) -> bytes:
+        left = self.size - self.f.tell()
+        if n > left or (limit is not None and n > limit):
+            raise self.fail(f"{what} claims {n} bytes, only {left} are left")
+        return bytes(self.f.read(n))
+
+    def header(self, what: str, op: int) -> dict[str, bytes]:
+        raw = self.take(self.u32(what), what, _MAX_RECORD_HEADER)
+        fields = _header_fields(raw)
+        if fields is None or fields.get("op") != bytes([op]):
+            raise self.fail(f"{what} is not a valid record header")
+        return fields
+
+
+def _header_fields(raw: bytes) -> dict[str, bytes] | None:
+    """``len, key=value`` fields of a record header, or None when malformed."""
+    out: dict[str, bytes] = {}
+    pos = 0
+    while pos < len(raw):
+        if pos + 4 > len(raw):
+            return None
+        n = int.from_bytes(raw[pos : pos + 4], "little")
+        pos += 4
+        if n > len(raw) - pos:
+            return None
+        key, sep, value = raw[pos : pos + n].partition(b"=")
+        if not sep:
+            return None
+        out[key.decode("latin-1")] = value
+        pos += n
+    return out
+
+
+def _uint(fields: dict[str, bytes], key: str, nbytes: int, rf: _Ros1File, what: str) -> int:
+    value = fields.get(key)
+    if value is None or len(value) != nbytes:
+        raise rf.fail(f"{what} has no valid {key!r} field")
+    return int.from_bytes(value, "little")
+
+
+def check_ros1_layout(path: Path) -> dict[int, tuple[str, int]]:
+    """Check every length and offset of a ROS1 bag against its file, reading no data.
+
+    rosbags trusts the file: an absurd header length or chunk size makes it
+    allocate that many bytes, and an index record of another layout trips an
+    ``assert``. This walks the bag header, the connection and chunk-info records
+    at ``index_pos``, each chunk's header and its index records (a few hundred
+    bytes per chunk, as rosbags reads them itself) and refuses anything that
+    points past the file, is not the record it should be, or declares a chunk
+    bigger than :data:`MAX_MESSAGE_BYTES` plus a writer's chunk threshold.
+    An unindexed bag (``index_pos`` 0) passes: rosbags reports it as such.
+
+    Returns:
+        chunk offset → (compression, declared uncompressed size), used to cap
+        decompression at the declared size.
+
+    Raises:
+        BagDamagedError: a length or offset does not fit the file, naming it.
+        SourceError: a chunk is larger than the message size limit allows.
+    """
+    name = str(path)
+    size = path.stat().st_size
+    chunks: dict[int, tuple[str, int]] = {}
+    with path.open("rb") as f:
+        if f.read(len(_ROS1_MAGIC)) != _ROS1_MAGIC:
+            return chunks  # not ROS1 2.0: rosbags says what it is
+        rf = _Ros1File(f, size, name)
+        bag = rf.header("bag header", 3)
+        index_pos = _uint(bag, "index_pos", 8, rf, "bag header")
+        conn_count = _uint(bag, "conn_count", 4, rf, "bag header")
+        chunk_count = _uint(bag, "chunk_count", 4, rf, "bag header")
+        rf.take(rf.u32("bag header padding"), "bag header padding")
+        data_start = f.tell()
+        if index_pos == 0 or chunk_count == 0:
+            return chunks
+        if not data_start <= index_pos <= size:
+            raise rf.fail(f"index position {index_pos} lies outside the file")
+        f.seek(index_pos)
+        conn_ids: set[int] = set()
+        for _ in range(conn_count):  # each record takes >= 8 bytes: bounded by the file
+            conn = rf.header("connection record", 7)
+            conn_ids.add(_uint(conn, "conn", 4, rf, "connection record"))
+            if _header_fields(rf.take(rf.u32("connection"), "connection")) is None:
+                raise rf.fail("connection record data is malformed")
+        infos: list[tuple[int, int]] = []
+        for _ in range(chunk_count):
+            info = rf.header("chunk info record", 6)
+            if _uint(info, "ver", 4, rf, "chunk info") != 1:
+                raise rf.fail("chunk info version is not 1")
+            pos = _uint(info, "chunk_pos", 8, rf, "chunk info")
+            count = _uint(info, "count", 4, rf, "chunk info")
+            if count and ("start_time" not in info or "end_time" not in info):
+                raise rf.fail("chunk info has no start/end time")
+            data = rf.take(rf.u32("chunk info data"), "chunk info data")
+            if len(data) != 8 * count:
+                raise rf.fail(f"chunk info lists {count} connections in {len(data)} bytes")
+            ids = {int.from_bytes(data[i : i + 4], "little") for i in range(0, len(data), 8)}
+            if not ids <= conn_ids:
+                raise rf.fail("chunk info names a connection the index does not define")
+            infos.append((pos, len(ids)))
+        cap = MAX_MESSAGE_BYTES + _CHUNK_SLACK
+        layout: list[str] | None = None
+        for pos, n_index in infos:
+            if not data_start <= pos < index_pos:
+                raise rf.fail(f"chunk position {pos} lies outside the data section")
+            f.seek(pos)
+            chunk = rf.header("chunk record", 5)
+            declared = _uint(chunk, "size", 4, rf, "chunk record")
+            kind = chunk.get("compression", b"").decode("latin-1")
+            datasize = rf.u32("chunk data")
+            if datasize > index_pos - f.tell():
+                raise rf.fail(f"chunk data claims {datasize} bytes, past the index")
+            if kind not in ("none", "lz4", "bz2"):
+                raise rf.fail(f"chunk compression {kind!r} is unknown")
+            if declared > cap:
+                raise SourceError(
+                    f"{name}: chunk at byte {pos} holds {declared} bytes, over the "
+                    f"{MAX_MESSAGE_BYTES} byte message limit (MAX_MESSAGE_BYTES); refused "
+                    "rather than read into memory"
+                )
+            if kind == "none" and declared != datasize:
+                raise rf.fail(f"uncompressed chunk declares {declared} bytes, holds {datasize}")
+            chunks[pos] = (kind, declared)
+            f.seek(datasize, os.SEEK_CUR)
+            for _ in range(n_index):
+                # rosbags reads index records at fixed offsets learnt from the first:
+                # each must be 47 header bytes with the same fields in the same order
+                hlen = rf.u32("index record")
+                raw = rf.take(hlen, "index record", 47)
+                fields = _header_fields(raw)
+                keys = list(fields) if fields is not None else None
+                if (
+                    hlen != 47
+                    or fields is None
+                    or fields.get("op") != b"\x04"
+                    or fields.get("ver") != b"\x01\x00\x00\x00"
+                    or sorted(keys or ()) != ["conn", "count", "op", "ver"]
+                    or (layout is not None and keys != layout)
+                ):
+                    raise rf.fail("index record is malformed")
+                layout = keys
+                if _uint(fields, "conn", 4, rf, "index record") not in conn_ids:
+                    raise rf.fail("index record names an unknown connection")
+                count = _uint(fields, "count", 4, rf, "index record")
+                dlen = rf.u32("index data")
+                if dlen != 12 * count:
+                    raise rf.fail(f"index record lists {count} entries in {dlen} bytes")
+                rf.take(dlen, "index data")
+    return chunks
+
+
+def decompress_bounded(kind: str, data: bytes, limit: int) -> tuple[bytes, bool, bool]:
+    """Decompress an lz4 frame or bz2 stream, 1 MiB at a time, never past ``limit`` bytes.
+
+    Both libraries allocate ``max_length`` up front, and an lz4 frame may declare
+    any content size: asking for the whole output at once would let the input
+    decide the allocation. Here it is the output actually produced, capped.
+
+    Returns:
+        (output, complete: the stream ended, over: it would exceed ``limit``).
+
+    Raises:
+        RuntimeError (lz4), OSError (bz2): the data does not decompress.
+    """
+    import lz4.frame
+
+    step = 1 << 20
+    d: Any = lz4.frame.LZ4FrameDecompressor() if kind == "lz4" else bz2.BZ2Decompressor()
+    parts = [d.decompress(data, max_length=step)]
+    size = len(parts[0])
+    while not d.eof and not d.needs_input and size <= limit:
+        part = d.decompress(b"", max_length=step)
+        if not part:
+            break
+        parts.append(part)
+        size += len(part)
+    return b"".join(parts)[: limit + 1], bool(d.eof), size > limit
+
+
+def _capped(kind: str, limit: int) -> Callable[[bytes], bytes]:
+    """A chunk decompressor that stops at ``limit`` bytes (the size the chunk declares)."""
+
+    def run(data: bytes) -> bytes:
+        if kind not in ("lz4", "bz2"):
+            return data
+        out, _, over = decompress_bounded(kind, data, limit)
+        if over:
+            raise Reader1Error(f"chunk decompresses past its declared {limit} bytes (damaged)")
+        return out
+
+    return run
+
+
+def _cap_chunks(reader: AnyReader, layouts: Sequence[dict[int, tuple[str, int]] | None]) -> None:
+    """Swap rosbags' decompressors for ones capped at each chunk's declared size.
+
+    A damaged or hostile lz4/bz2 chunk (or an lz4 frame declaring a huge content
+    size) would otherwise decompress into as much memory as it likes. Uses the
+    ROS1 reader's ``chunks`` table; readers without it are left as they are.
+    """
+    for sub, layout in zip(getattr(reader, "readers", ()), layouts, strict=False):
+        table = getattr(sub, "chunks", None)
+        if layout is None or not isinstance(table, dict):
+            continue
+        for pos, chunk in list(table.items()):
+            kind, declared = layout.get(pos, ("none", 0))
+            if kind != "none" and hasattr(chunk, "_replace"):
+                table[pos] = chunk._replace(decompressor=_capped(kind, declared))
+
+
 def _refuse(name: str, topic: str, size: int) -> Callable[[], Any]:
     def fail() -> Any:
         raise DecodeError(
@@ -474,6 +748,9 @@ def _lazy(
             SerdeError,
             ValueError,
             IndexError,
+            KeyError,
+            TypeError,
+            OverflowError,
             struct.error,
             AttributeError,
         ) as err:

@@ -15,7 +15,6 @@ the bytes past the last complete record.
 
 from __future__ import annotations
 
-import bz2
 import os
 import struct
 from collections.abc import Callable, Iterator
@@ -32,6 +31,9 @@ _MAGIC = b"#ROSBAG V2.0\n"
 _OP_MSG, _OP_BAGHDR, _OP_IDX, _OP_CHUNK, _OP_CHUNKINFO, _OP_CONN = 2, 3, 4, 5, 6, 7
 _MAX_HEADER = 1 << 20  # a record header is a few hundred bytes (a connection's is ~10 kB)
 _MAX_DATA = 1 << 30  # no chunk or message of a real bag is a GiB
+# Malformed fields of one record (a flipped byte, a cut value): that record is lost
+# and counted, the walk goes on with the next one.
+_RECORD_ERRORS = (KeyError, IndexError, ValueError, struct.error, BagDamagedError)
 
 
 @dataclass
@@ -94,8 +96,12 @@ def _fields(buf: bytes, where: str) -> dict[str, bytes]:
     return out
 
 
-def _records(data: bytes, where: str) -> Iterator[tuple[dict[str, bytes], bytes]]:
-    """Records of an in-memory buffer (a chunk); raises _Cut at a partial record."""
+def _records(data: bytes, where: str) -> Iterator[tuple[dict[str, bytes] | None, bytes]]:
+    """Records of an in-memory buffer (a chunk); raises _Cut at a partial record.
+
+    A record whose header fields are malformed but whose lengths fit is yielded
+    with ``None`` as its header, so that it is counted as lost and skipped.
+    """
     pos = 0
     n = len(data)
     while pos < n:
@@ -106,7 +112,11 @@ def _records(data: bytes, where: str) -> Iterator[tuple[dict[str, bytes], bytes]
             raise BagDamagedError(f"{where}: absurd record header length {hlen}")
         if pos + 4 + hlen + 4 > n:
             raise _Cut
-        hdr = _fields(data[pos + 4 : pos + 4 + hlen], where)
+        hdr: dict[str, bytes] | None
+        try:
+            hdr = _fields(data[pos + 4 : pos + 4 + hlen], where)
+        except BagDamagedError:
+            hdr = None
         (dlen,) = struct.unpack_from("<I", data, pos + 4 + hlen)
         start = pos + 8 + hlen
         if dlen > _MAX_DATA or start + dlen > n:
@@ -115,34 +125,53 @@ def _records(data: bytes, where: str) -> Iterator[tuple[dict[str, bytes], bytes]
         pos = start + dlen
 
 
-def _read_exact(f: BinaryIO, n: int) -> bytes:
+def _read_exact(f: BinaryIO, n: int, size: int) -> bytes:
+    """``n`` bytes, or _Cut; never asks for more than the ``size``-byte file has left."""
+    if n > size - f.tell():
+        raise _Cut
     b = f.read(n)
     if len(b) < n:
         raise _Cut
     return b
 
 
-def _decompress_partial(kind: str, data: bytes, where: str) -> tuple[bytes, bool]:
-    """(decompressed bytes, complete?) — as much as the data allows."""
+def _decompress_partial(kind: str, data: bytes, where: str, limit: int) -> tuple[bytes, bool]:
+    """(decompressed bytes, complete?) — as much as the data allows, at most ``limit`` bytes."""
+    from tomd_datasets.sources.rosbag import decompress_bounded
+
     if kind == "none":
         return data, True
-    if kind == "lz4":
-        import lz4.frame
+    if kind not in ("lz4", "bz2"):
+        raise BagDamagedError(f"{where}: unknown chunk compression {kind!r}")
+    try:
+        out, complete, over = decompress_bounded(kind, data, limit)
+    except (RuntimeError, OSError, EOFError):
+        return b"", False
+    return out[:limit], complete and not over
 
-        d = lz4.frame.LZ4FrameDecompressor()
-        try:
-            out = d.decompress(data)
-        except RuntimeError:
-            return b"", False
-        return out, bool(d.eof)
-    if kind == "bz2":
-        bd = bz2.BZ2Decompressor()
-        try:
-            out = bd.decompress(data)
-        except OSError:
-            return b"", False
-        return out, bool(bd.eof)
-    raise BagDamagedError(f"{where}: unknown chunk compression {kind!r}")
+
+def _definition_ok(info: dict[str, bytes]) -> bool:
+    """True when a connection's message definition parses and matches its md5sum.
+
+    A flipped byte in a definition copied as is would make every reader refuse
+    the rebuilt bag ("could not parse", "hash mismatch"); such a connection is
+    dropped and its messages are counted as orphaned.
+    """
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    try:
+        msgtype = normalize_msgtype(info["type"].decode())
+        ts = get_typestore(Stores.EMPTY)
+        ts.register(get_types_from_msg(info["message_definition"].decode(), msgtype))
+        return bool(ts.generate_msgdef(msgtype)[1] == info["md5sum"].decode())
+    except Exception:  # any failure of rosbags' parser on damaged text means "not usable"
+        return False
+
+
+def _op(hdr: dict[str, bytes] | None) -> int:
+    """A record's op code; 0xff (no such record type) when missing or empty."""
+    op = (hdr or {}).get("op", b"")
+    return op[0] if op else 0xFF
 
 
 def _time(value: bytes) -> int:
@@ -169,8 +198,11 @@ def salvage_bag(
         SourceError: ``src`` is not a ROS1 bag (bad magic).
         ConfigError: ``dst`` exists and ``overwrite`` is off, or equals ``src``.
     """
-    from rosbags.rosbag1 import Writer
+    from rosbags.rosbag1 import Writer, WriterError
 
+    from tomd_datasets.sources.rosbag import _CHUNK_SLACK, MAX_MESSAGE_BYTES
+
+    chunk_limit = MAX_MESSAGE_BYTES + _CHUNK_SLACK
     src, dst = Path(src), Path(dst)
     if not src.is_file():
         raise SourceNotFoundError(f"{src}: no such bag")
@@ -185,6 +217,7 @@ def salvage_bag(
     writer.open()
     conns: dict[int, dict[str, bytes]] = {}
     out_conns: dict[int, object] = {}
+    by_key: dict[tuple[object, ...], object] = {}
     ok = False
 
     def on_connection(hdr: dict[str, bytes], data: bytes) -> None:
@@ -193,6 +226,8 @@ def salvage_bag(
             return
         info = _fields(data, str(src))
         info.setdefault("topic", hdr.get("topic", b""))
+        if not _definition_ok(info):
+            return  # a damaged definition would make the rebuilt bag unreadable
         conns[cid] = info
 
     def on_message(hdr: dict[str, bytes], data: bytes) -> None:
@@ -204,25 +239,41 @@ def salvage_bag(
         conn = out_conns.get(cid)
         if conn is None:
             latching = info.get("latching")
-            conn = writer.add_connection(
+            key = (
                 info["topic"].decode(),
                 normalize_msgtype(info["type"].decode()),
-                msgdef=info.get("message_definition", b"").decode(),
-                md5sum=info["md5sum"].decode(),
-                callerid=info["callerid"].decode() if "callerid" in info else None,
-                latching=int(latching.decode() or 0) if latching is not None else None,
+                info.get("message_definition", b"").decode(),
+                info["md5sum"].decode(),
+                info["callerid"].decode() if "callerid" in info else None,
+                int(latching.decode() or 0) if latching is not None else None,
             )
+            if "/msg/" not in str(key[1]):  # a damaged type name the writer cannot store
+                raise ValueError(f"message type {key[1]!r} is not PACKAGE/NAME")
+            # two damaged connection records may describe one connection: the
+            # writer takes each only once
+            conn = by_key.get(key)
+            if conn is None:
+                conn = writer.add_connection(
+                    key[0], key[1], msgdef=key[2], md5sum=key[3], callerid=key[4], latching=key[5]
+                )
+                by_key[key] = conn
             out_conns[cid] = conn
         writer.write(conn, _time(hdr["time"]), data)  # type: ignore[arg-type]
         topic = info["topic"].decode()
         report.recovered[topic] = report.recovered.get(topic, 0) + 1
 
-    def dispatch(hdr: dict[str, bytes], data: bytes) -> None:
-        op = hdr.get("op", b"\xff")[0]
-        if op == _OP_CONN:
-            on_connection(hdr, data)
-        elif op == _OP_MSG:
-            on_message(hdr, data)
+    def dispatch(hdr: dict[str, bytes] | None, data: bytes) -> None:
+        op = _op(hdr)
+        try:
+            if hdr is None:
+                raise KeyError("op")
+            if op == _OP_CONN:
+                on_connection(hdr, data)
+            elif op == _OP_MSG:
+                on_message(hdr, data)
+        except (*_RECORD_ERRORS, WriterError):
+            if op != _OP_CONN:
+                report.lost_messages += 1  # a lost connection shows as orphaned messages
 
     try:
         with src.open("rb") as f:
@@ -241,17 +292,18 @@ def salvage_bag(
                     (hlen,) = struct.unpack("<I", raw)
                     if hlen > _MAX_HEADER:
                         break  # garbage: everything from here is counted as lost
-                    hdr = _fields(_read_exact(f, hlen), str(src))
-                    (dlen,) = struct.unpack("<I", _read_exact(f, 4))
-                    op = hdr.get("op", b"\xff")[0]
+                    hdr = _fields(_read_exact(f, hlen, report.size), str(src))
+                    (dlen,) = struct.unpack("<I", _read_exact(f, 4, report.size))
+                    op = _op(hdr)
                     if op == _OP_BAGHDR:
-                        report.was_indexed = struct.unpack("<Q", hdr["index_pos"])[0] != 0
-                        _read_exact(f, dlen)
+                        index_pos = hdr.get("index_pos", b"")
+                        report.was_indexed = len(index_pos) == 8 and any(index_pos)
+                        _read_exact(f, dlen, report.size)
                     elif op == _OP_CHUNK:
-                        data = f.read(min(dlen, _MAX_DATA))
+                        data = f.read(min(dlen, _MAX_DATA, report.size - f.tell()))
                         cut = len(data) < dlen
-                        kind = hdr.get("compression", b"none").decode()
-                        plain, complete = _decompress_partial(kind, data, str(src))
+                        kind = hdr.get("compression", b"none").decode("latin-1")
+                        plain, complete = _decompress_partial(kind, data, str(src), chunk_limit)
                         if not plain and not complete:
                             report.lost_chunks += 1
                         try:
@@ -264,7 +316,7 @@ def salvage_bag(
                     elif dlen > _MAX_DATA:
                         break
                     else:
-                        dispatch(hdr, _read_exact(f, dlen))
+                        dispatch(hdr, _read_exact(f, dlen, report.size))
                     pos = f.tell()
                 except _Cut:
                     break

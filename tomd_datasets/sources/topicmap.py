@@ -265,4 +265,6 @@ def load_topic_map(path: str | Path) -> TopicMap:
         data = tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise ConfigError(f"{p}: not a valid TOML topic map ({err})") from err
+    except RecursionError as err:  # tomllib recurses into nested arrays and tables
+        raise ConfigError(f"{p}: TOML is nested too deeply for a topic map") from err
     return _parse(data, str(p), default_topic_map())
