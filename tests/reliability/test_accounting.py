@@ -230,4 +230,9 @@ def test_conversion_report(tmp_path: Path) -> None:
     assert acc["messages"][Stream.IMU.value] == 32
     card = (out / "README.md").read_text("utf-8")
     assert "| `faulty` |" in card
-    assert "| 9 | 6 |" in card
+    assert "| 9 | 6 | 3 (" in card
+    row = next(line for line in card.splitlines() if line.startswith("| `faulty` |"))
+    for reason in acc["dropped"]:
+        assert f"{reason}: 1" in row
+    assert "lidar 9" in row
+    assert "imu 32" in row

@@ -45,6 +45,21 @@ def template_dir() -> Path:
     )
 
 
+def _dropped(acc: dict[str, Any]) -> str:
+    """``3 (no left image in tolerance: 2, corrupt point cloud: 1)`` or ``0``."""
+    drops: dict[str, int] = acc.get("dropped", {})
+    total = sum(drops.values())
+    if not total:
+        return "0"
+    return f"{total} (" + ", ".join(f"{k}: {v}" for k, v in sorted(drops.items())) + ")"
+
+
+def _messages(acc: dict[str, Any]) -> str:
+    """Per-stream messages read, e.g. ``lidar 100, left 100, imu 4000``."""
+    msgs: dict[str, int] = acc.get("messages", {})
+    return ", ".join(f"{k} {v}" for k, v in sorted(msgs.items())) or "-"
+
+
 def _size_category(n: int) -> str:
     for limit, name in ((1_000, "n<1K"), (10_000, "1K<n<10K"), (100_000, "10K<n<100K")):
         if n < limit:
@@ -137,7 +152,9 @@ def render_card(info: dict[str, Any], *, repo: str = "tomd") -> str:
             s["calibration"],
             info["accounting"][s["sequence"]]["lidar_read"],
             info["accounting"][s["sequence"]]["kept"],
+            _dropped(info["accounting"][s["sequence"]]),
             info["accounting"][s["sequence"]]["annotations"]["matched"],
+            _messages(info["accounting"][s["sequence"]]),
         ]
         for s in info["sources"]
     ]
@@ -156,7 +173,17 @@ def render_card(info: dict[str, Any], *, repo: str = "tomd") -> str:
         "notes": "\n".join(f"- {n}" for n in notes) if notes else "",
         "columns_table": _table(["column", "content"], cols),
         "sources_table": _table(
-            ["sequence", "kind", "image", "calibration", "LiDAR read", "frames kept", "labelled"],
+            [
+                "sequence",
+                "kind",
+                "image",
+                "calibration",
+                "LiDAR read",
+                "frames kept",
+                "dropped (by reason)",
+                "labelled",
+                "messages read",
+            ],
             srcs,
         ),
     }
