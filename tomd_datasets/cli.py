@@ -279,9 +279,10 @@ def _demo_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
         help="the whole pipeline on a small synthetic TOMD (start here)",
         description="Synthesise a small mini-TOMD (bags and released layout) into OUT, "
         "convert the bags into a Hub-ready dataset repository (OUT/tomd), train the "
-        "RGB-only model and the mixed RGB + rgD_d fusion model (tiny variants, small "
-        "resolution), evaluate both per illumination level on the test split, print the "
-        "leaderboard (Table IV) and write the pictures. ~3 minutes on 2 idle CPU cores. "
+        "RGB-only model, the mixed RGB + rgD_d fusion model and the early rgD_d fusion "
+        "model (tiny variants, small resolution), evaluate each per illumination level on "
+        "the test split, print the leaderboard (Table IV) and write the pictures. About "
+        "2.5 minutes on 2 idle CPU cores. "
         "Outputs: OUT/models/<name> (save_pretrained), OUT/results/<name>.json, "
         "OUT/leaderboard/ (Markdown + CSV), OUT/figures/*.png.",
     )
@@ -319,7 +320,9 @@ def _demo_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
 
 #: Demo training length: enough for both tiny models to converge on 240 frames.
 _DEMO_EPOCHS = 10
-_DEMO_MODELS = ("dmf_none_rgb_rgb", "dmf_mixed_rgb_rgdd")
+# RGB only, the paper's best setting (mixed RGB + rgD_d) and early rgD_d fusion: on the
+# synthetic world early fusion is the row that beats RGB at low lux (see the README)
+_DEMO_MODELS = ("dmf_none_rgb_rgb", "dmf_mixed_rgb_rgdd", "dmf_early_rgdd_rgdd")
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
