@@ -170,3 +170,58 @@ def test_accepted_ids_are_plain(org: str, name: str) -> None:
     assert ".." not in org + name
     assert "\n" not in org + name
     assert all(c.isascii() and (c.isalnum() or c in "-_.") for c in org + name)
+
+
+@pytest.mark.parametrize("revision", ["../main", "main\n", "a b"])
+def test_load_and_read_info_check_revision(tmp_path: Path, revision: str) -> None:
+    """load() and read_info() refuse a malformed revision before touching the Hub."""
+    from tomd_datasets.dataset import load, read_info
+
+    with pytest.raises(RepoIdError):
+        read_info("org/name", revision=revision)
+    with pytest.raises(RepoIdError):
+        load(tmp_path, revision=revision)
+
+
+@pytest.fixture(scope="module")
+def converted_tiny(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Three LiDAR sweeps of a bagkit bag, converted (sequences config)."""
+    from bagkit import make_events, write_bag
+
+    from tomd_datasets.dataset import ConvertOptions, convert
+
+    src = tmp_path_factory.mktemp("src")
+    write_bag(src / "seq.bag", make_events(3))
+    out = tmp_path_factory.mktemp("conv") / "tomd"
+    convert(
+        [src],
+        out,
+        ConvertOptions(
+            configs=("sequences",), explicit_configs=True, scale_calibration=True, progress=False
+        ),
+    )
+    return out
+
+
+@pytest.mark.parametrize(
+    "rel", ["../outside.parquet", "data/../../outside.parquet", "/etc/hostname", "tomd_info.json"]
+)
+def test_validate_does_not_follow_listed_paths_outside(
+    converted_tiny: Path, tmp_path: Path, rel: str
+) -> None:
+    """A downloaded tomd_info.json listing a path outside data/ is reported, never opened."""
+    import json
+    import shutil
+
+    from tomd_datasets.dataset import validate_repository
+
+    copy = tmp_path / "repo"
+    shutil.copytree(converted_tiny, copy)
+    outside = tmp_path / "outside.parquet"
+    outside.write_bytes(b"secret")
+    info = json.loads((copy / schema.INFO_FILE).read_text())
+    info["files"][rel] = dict(next(iter(info["files"].values())))
+    (copy / schema.INFO_FILE).write_text(json.dumps(info))
+    rep = validate_repository(copy, decode=False)
+    assert f"{rel}: listed in {schema.INFO_FILE} but not a path under data/" in rep.render()
+    assert not any("secret" in p.message for p in rep.problems)

@@ -24,6 +24,7 @@ The way through (each step named in :func:`convert`):
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import math
@@ -524,6 +525,47 @@ def _open_frames(files: Sequence[Path]) -> pa.Table:
     return pa.concat_tables(tables)
 
 
+#: Image bytes read through one memory map of the frames before it is re-opened.
+REMAP_BYTES = 32 << 20
+
+
+class _FrameStore:
+    """The frames table, memory-mapped, handing out copies of rows.
+
+    Pages of a memory map that were read stay resident (and count in the
+    process's RSS, which is what schedulers such as Slurm enforce) until the
+    map is released. Re-mapping after every :data:`REMAP_BYTES` of image data
+    read keeps peak RSS flat whatever the bag's length; rows handed out are
+    copies, so they outlive the map they came from.
+    """
+
+    def __init__(self, files: Sequence[Path], frame_index: pa.Array, budget: int) -> None:
+        self._files = list(files)
+        self._frame_index = frame_index
+        self._budget = budget
+        self._table: pa.Table | None = None
+        self._read = 0
+        self.remaps = 0
+
+    def table(self) -> pa.Table:
+        if self._table is None:
+            t = _open_frames(self._files)
+            col = t.schema.get_field_index(schema.FRAME_INDEX)
+            self._table = t.set_column(col, schema.FRAME_INDEX, self._frame_index)
+            self.remaps += 1
+        return self._table
+
+    def take(self, columns: Sequence[str], idx: npt.NDArray[np.int64], nbytes: int) -> pa.Table:
+        if self._read >= self._budget:
+            self._table, self._read = None, 0
+        out = _take_rows(self.table().select(list(columns)), idx)
+        self._read += nbytes
+        return out
+
+    def release(self) -> None:
+        self._table = None
+
+
 # -- writing (stage 4) -----------------------------------------------------------------------
 
 
@@ -588,8 +630,27 @@ def _sha256(path: Path) -> str:
     return sha256_file(path)
 
 
+def _take_rows(table: pa.Table, idx: npt.NDArray[np.int64]) -> pa.Table:
+    """``table.take(idx)`` that copies only the rows taken.
+
+    Arrow's ``take`` on a chunked column first concatenates every chunk, so on
+    the memory-mapped frames table each call copied a whole image column into
+    memory: peak memory grew with the bag's length. Slices are zero-copy; runs
+    of consecutive indices become one slice each and only the result is copied.
+    """
+    import pyarrow as pa
+
+    if len(idx) == 0:
+        return table.slice(0, 0)
+    breaks = np.flatnonzero(np.diff(idx) != 1) + 1
+    starts = np.concatenate(([0], breaks))
+    ends = np.concatenate((breaks, [len(idx)]))
+    parts = [table.slice(int(idx[a]), int(b - a)) for a, b in zip(starts, ends, strict=True)]
+    return pa.concat_tables(parts).combine_chunks()
+
+
 def _write_group(
-    table: pa.Table,
+    store: _FrameStore,
     rows: npt.NDArray[np.int64],
     row_bytes: npt.NDArray[np.int64],
     config: str,
@@ -597,7 +658,6 @@ def _write_group(
     staging: Path,
     tick: Callable[[int], None],
 ) -> list[_Written]:
-    import pyarrow as pa
     import pyarrow.parquet as pq
 
     feats = schema.features(config)
@@ -608,7 +668,6 @@ def _write_group(
         sort_keys=True,
     ).encode()
     arrow_schema = arrow_schema.with_metadata(meta)
-    sub = table.select(list(feats))
     total = int(row_bytes[rows].sum())
     n_files = _layout(len(rows), total)
     mean = max(1, total // max(1, len(rows)))
@@ -622,7 +681,8 @@ def _write_group(
         with pq.ParquetWriter(str(path), arrow_schema, write_page_index=True, **opts) as w:
             for start in range(0, len(part), per_group):
                 idx = part[start : start + per_group]
-                chunk = sub.take(pa.array(idx)).cast(arrow_schema)
+                nbytes = int(row_bytes[idx].sum())
+                chunk = store.take(list(feats), idx, nbytes).cast(arrow_schema)
                 w.write_table(chunk, row_group_size=len(idx))
                 tick(len(idx))
             if len(part) == 0:
@@ -861,12 +921,34 @@ def convert(
         EmptySplitError: a split would be empty.
         OutputExistsError: ``out`` holds something else.
     """
+    with _system_memory_pool():
+        return _convert(sources, Path(out), (options or ConvertOptions()).validated())
+
+
+@contextlib.contextmanager
+def _system_memory_pool() -> Iterator[None]:
+    """Arrow allocations go to the C library's malloc while converting.
+
+    Arrow's default mimalloc pool keeps freed pages: rows of varying image size
+    copied out of the memory-mapped frames left the process ~30 MiB larger for
+    a bag 4x as long (``benchmarks/bench_convert_memory.py``); malloc returns
+    large buffers to the system as soon as they are freed.
+    """
+    import pyarrow as pa
+
+    previous = pa.default_memory_pool()
+    pa.set_memory_pool(pa.system_memory_pool())
+    try:
+        yield
+    finally:
+        pa.set_memory_pool(previous)
+
+
+def _convert(sources: Sequence[str | Path], out: Path, opts: ConvertOptions) -> ConvertResult:
     from tomd_datasets import __version__
     from tomd_datasets.dataset._card import render_card
     from tomd_datasets.dataset.builder import ShardReport
 
-    opts = (options or ConvertOptions()).validated()
-    out = Path(out)
     plans = _plan(sources, opts)
     wants_labels = any(c in opts.configs for c in (schema.ANNOTATED, schema.ANNOTATED_BY_SEQUENCE))
     if wants_labels and not any(p.annotations for p in plans):
@@ -896,8 +978,8 @@ def convert(
         )
         for s in shards
     ]
-    table = _open_frames(files)
-    table = _fix_frame_index(table, shards, reports)
+    store = _FrameStore(files, _frame_index(_open_frames(files), shards, reports), REMAP_BYTES)
+    table = store.table()
     accounting = _accounting(plans, reports)
     sequences = [p.spec.name for p in plans]
     cplans, omitted = _plan_configs(table, opts, sequences)
@@ -905,6 +987,7 @@ def convert(
     staging = work / "staging"
     shutil.rmtree(staging, ignore_errors=True)
     row_bytes = _row_bytes(table)
+    del table
     total_rows = sum(len(r) for c in cplans.values() for r in c.groups.values())
     written: list[_Written] = []
     bar = _bar(total_rows, "write parquet", opts.progress)
@@ -912,10 +995,10 @@ def convert(
         for cfg, cp in cplans.items():
             for group, rows in cp.groups.items():
                 if len(rows):
-                    written += _write_group(table, rows, row_bytes, cfg, group, staging, bar.update)
+                    written += _write_group(store, rows, row_bytes, cfg, group, staging, bar.update)
     finally:
         bar.close()
-    del table
+        store.release()
 
     info = _info(plans, opts, fp, accounting, cplans, omitted, written, __version__)
     card = render_card(info)
@@ -923,7 +1006,7 @@ def convert(
     return ConvertResult(out, info)
 
 
-def _fix_frame_index(table: pa.Table, shards: Sequence[Any], reports: Sequence[Any]) -> pa.Table:
+def _frame_index(table: pa.Table, shards: Sequence[Any], reports: Sequence[Any]) -> pa.Array:
     """Window-local ``frame_index`` → index in the sequence (earlier windows' sweeps added)."""
     import bisect
 
@@ -943,8 +1026,7 @@ def _fix_frame_index(table: pa.Table, shards: Sequence[Any], reports: Sequence[A
     for i, (name, t) in enumerate(zip(seq, ts.tolist(), strict=True)):
         starts, offsets = per_seq[name]
         out[i] = local[i] + offsets[bisect.bisect_right(starts, t)]
-    col = table.schema.get_field_index(schema.FRAME_INDEX)
-    return table.set_column(col, schema.FRAME_INDEX, pa.array(out.astype(np.int32)))
+    return pa.array(out.astype(np.int32))
 
 
 def _info(

@@ -115,6 +115,10 @@ def read_info(path: str | Path, *, revision: str | None = None) -> dict[str, Any
         return dict(json.loads(f.read_text(encoding="utf-8")))
     if str(path).count("/") != 1:
         raise RepositoryNotFoundError(f"{path}: no such folder (and not a Hub id ORG/NAME)")
+    from tomd_datasets.dataset.hub import check_repo_id, check_revision
+
+    check_repo_id(str(path))
+    check_revision(revision)
     from huggingface_hub import hf_hub_download
     from huggingface_hub.errors import EntryNotFoundError
     from huggingface_hub.errors import RepositoryNotFoundError as HubMissing
@@ -331,10 +335,14 @@ def load(
 
     Raises:
         RepositoryNotFoundError: ``path`` is not a TOMD repository.
+        RepoIdError: ``revision`` (or a Hub id ``path``) is malformed.
         FormatVersionError: the repository's format is not readable by this release.
     """
     import datasets as hfds
 
+    from tomd_datasets.dataset.hub import check_revision
+
+    check_revision(revision)
     if check_version:
         info = read_info(path, revision=revision)
         check_format_version(info, str(path))

@@ -277,8 +277,12 @@ def validate_repository(
     try:
         for rel in sorted(files):
             entry = files[rel]
-            p = root / rel
             rep.files += 1
+            p = _contained(root, rel)
+            if p is None:
+                where = f"{schema.DATA_DIR}/"
+                rep.add(rel, f"listed in {schema.INFO_FILE} but not a path under {where}")
+                continue
             if not p.is_file():
                 rep.add(rel, "missing")
                 continue
@@ -324,6 +328,22 @@ def validate_repository(
                 rep.add(schema.INFO_FILE, f"{cfg}/{split}: empty split")
     _check_sequence_split(info, root, rep)
     return rep
+
+
+def _contained(root: Path, rel: str) -> Path | None:
+    """``root/rel`` when ``rel`` is a relative path that stays under ``root/data``, else None.
+
+    ``tomd_info.json`` comes with a downloaded repository and is not trusted: a
+    listed ``../../etc/passwd`` or an absolute path must not be opened.
+    """
+    rel_path = Path(rel)
+    if rel_path.is_absolute() or ".." in rel_path.parts or not rel:
+        return None
+    base = (root / schema.DATA_DIR).resolve()
+    p = (root / rel_path).resolve()
+    if not p.is_relative_to(base):
+        return None
+    return root / rel_path
 
 
 def _check_schema(rel: str, pf: Any, config: str, group: str, rep: ValidationReport) -> None:
@@ -380,8 +400,8 @@ def _check_sequence_split(info: dict[str, Any], root: Path, rep: ValidationRepor
                 or entry.get("group") not in groups
             ):
                 continue
-            p = root / rel
-            if not p.is_file():
+            p = _contained(root, rel)
+            if p is None or not p.is_file():
                 continue
             for s in set(
                 pq.read_table(str(p), columns=[schema.SEQUENCE])[schema.SEQUENCE].to_pylist()

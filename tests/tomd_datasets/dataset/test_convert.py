@@ -151,3 +151,29 @@ def test_released_layout_gives_the_same_rows(converted, synth_dir, tmp_path):
         assert [r["bytes"] for r in a[schema.LEFT]] == [r["bytes"] for r in b[schema.LEFT]]
         assert a[schema.LUX] == pytest.approx(b[schema.LUX], abs=0.006)
     assert validate_repository(out, decode=False).ok
+
+
+@pytest.mark.parametrize(
+    "idx", [[], [0], [5, 6, 7, 8], [9, 3, 4, 5, 0, 1], [2, 2, 3], list(range(40))]
+)
+def test_take_rows_equals_take_and_copies_only_taken(idx: list[int]) -> None:
+    """The writer's row take gives Arrow's take result, across chunk borders."""
+    import pyarrow as pa
+
+    from tomd_datasets.dataset.export import _take_rows
+
+    chunks = [
+        pa.record_batch(
+            {"a": pa.array(range(s, s + 7)), "b": [bytes([s + i]) * 3 for i in range(7)]}
+        )
+        for s in range(0, 42, 7)
+    ]
+    table = pa.Table.from_batches(chunks)
+    got = _take_rows(table, np.asarray(idx, np.int64))
+    assert got.equals(table.take(pa.array(idx, pa.int64())))
+    assert got["a"].to_pylist() == idx
+    if idx:
+        assert got["b"].num_chunks == 1
+        # the result holds the taken rows' bytes (or, for one run, a zero-copy slice
+        # of one input chunk), never a concatenation of the whole column (42 * 3 bytes)
+        assert got["b"].chunk(0).buffers()[2].size <= max(3 * len(idx), 7 * 3)
