@@ -5,9 +5,9 @@ resident set, from ``/proc/self/status``; not ``ru_maxrss``, which a child
 inherits across ``exec``) and, sampled every 20 ms by a thread, its peak
 ``RssAnon`` (heap, without the file-backed pages of memory-mapped Arrow and
 Parquet files, which the kernel can drop at will). One sequence of 320x180
-images and a 32x512 LiDAR, ``--seconds`` long (default 16) and four times that.
+images and a 32x512 LiDAR, ``--seconds`` long (default 32, so that the 1x files already hold full 32-row groups) and four times that.
 
-    python benchmarks/bench_convert_memory.py [--seconds 16]
+    python benchmarks/bench_convert_memory.py [--seconds 32]
 """
 
 from __future__ import annotations
@@ -81,7 +81,7 @@ def measure(bag: Path, out: Path) -> dict[str, int]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=16.0, help="length of the 1x bag (s)")
+    ap.add_argument("--seconds", type=float, default=32.0, help="length of the 1x bag (s)")
     args = ap.parse_args()
     mib = 1 << 20
     with tempfile.TemporaryDirectory(prefix="tomd-mem-") as tmp:

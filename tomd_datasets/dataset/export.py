@@ -600,7 +600,7 @@ def _layout(rows: int, total_bytes: int) -> int:
 
 
 def _writer_options(schema_: pa.Schema) -> dict[str, Any]:
-    """Per-column Parquet options: PNG bytes stored plain, everything else zstd + dictionary."""
+    """Per-column Parquet options: PNG bytes plain, no statistics; the rest zstd + dictionary."""
     import pyarrow as pa
 
     def leaves(prefix: str, t: pa.DataType) -> list[str]:
@@ -611,17 +611,26 @@ def _writer_options(schema_: pa.Schema) -> dict[str, Any]:
     compression: dict[str, str] = {}
     encoding: dict[str, str] = {}
     dictionary: list[str] = []
+    statistics: list[str] = []
     for f in schema_:
         image = f.name in schema.IMAGE_COLUMNS
         for leaf in leaves(f.name, f.type):
             if image and leaf.endswith(".bytes"):
                 # already-compressed PNG: a codec only burns CPU on every read
+                # and no min/max statistics: meaningless for PNG bytes, and the
+                # writer holds them for every page until the file is closed
                 compression[leaf] = "none"
                 encoding[leaf] = "PLAIN"
             else:
                 compression[leaf] = "zstd"
                 dictionary.append(leaf)
-    return {"compression": compression, "column_encoding": encoding, "use_dictionary": dictionary}
+                statistics.append(leaf)
+    return {
+        "compression": compression,
+        "column_encoding": encoding,
+        "use_dictionary": dictionary,
+        "write_statistics": statistics,
+    }
 
 
 def _sha256(path: Path) -> str:
@@ -921,27 +930,43 @@ def convert(
         EmptySplitError: a split would be empty.
         OutputExistsError: ``out`` holds something else.
     """
-    with _system_memory_pool():
+    with _returning_memory_pool():
         return _convert(sources, Path(out), (options or ConvertOptions()).validated())
 
 
 @contextlib.contextmanager
-def _system_memory_pool() -> Iterator[None]:
-    """Arrow allocations go to the C library's malloc while converting.
+def _returning_memory_pool() -> Iterator[None]:
+    """Arrow allocations go to a pool that gives freed memory back at once.
 
-    Arrow's default mimalloc pool keeps freed pages: rows of varying image size
-    copied out of the memory-mapped frames left the process ~30 MiB larger for
-    a bag 4x as long (``benchmarks/bench_convert_memory.py``); malloc returns
-    large buffers to the system as soon as they are freed.
+    Arrow's default mimalloc pool keeps freed pages, and glibc's malloc raises
+    its mmap threshold after the first large free, after which 8 MiB row copies
+    come from a heap that fragments: either way a bag 4x as long left the
+    process 20-35 MiB larger (``benchmarks/bench_convert_memory.py``). jemalloc
+    with a dirty-page decay of 0 ms returns each freed buffer to the system;
+    where Arrow was built without jemalloc, the system allocator is used.
     """
     import pyarrow as pa
 
     previous = pa.default_memory_pool()
-    pa.set_memory_pool(pa.system_memory_pool())
+    try:
+        pool = pa.jemalloc_memory_pool()
+    except NotImplementedError:  # pyarrow built without jemalloc
+        pa.set_memory_pool(pa.system_memory_pool())
+        jemalloc = False
+    else:
+        pa.jemalloc_set_decay_ms(0)
+        pa.set_memory_pool(pool)
+        jemalloc = True
     try:
         yield
     finally:
         pa.set_memory_pool(previous)
+        if jemalloc:
+            pa.jemalloc_set_decay_ms(_JEMALLOC_DEFAULT_DECAY_MS)
+
+
+#: Arrow's own jemalloc setting (``dirty_decay_ms``), restored after a conversion.
+_JEMALLOC_DEFAULT_DECAY_MS = 1000
 
 
 def _convert(sources: Sequence[str | Path], out: Path, opts: ConvertOptions) -> ConvertResult:
