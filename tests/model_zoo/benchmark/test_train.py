@@ -180,3 +180,50 @@ def test_ddp_code_path_world_size_one(tiny_repo, tmp_path, monkeypatch):
     assert ddp.losses == pytest.approx(plain.losses, rel=1e-5)
     assert (tmp_path / "ddp" / "model" / "model.safetensors").is_file()
     assert not isinstance(ddp.model, torch.nn.parallel.DistributedDataParallel)
+
+
+@pytest.mark.slow
+def test_torchrun_two_processes(tiny_repo, tmp_path):
+    # the unchanged `tomd train` command under torchrun with 2 CPU processes (gloo):
+    # both ranks train (DDP keeps their weights identical), rank 0 writes the model
+    import subprocess
+    import sys
+
+    out = tmp_path / "ddp2"
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nproc_per_node",
+        "2",
+        "-m",
+        "tomd_datasets.cli",
+        "train",
+        MODEL,
+        str(tiny_repo),
+        "--out",
+        str(out),
+        "--size",
+        "32x18",
+        "--tiny",
+        "--batch-size",
+        "4",
+        "--max-steps",
+        "3",
+        "--lr",
+        "0.05",
+        "--device",
+        "cpu",
+        "--quiet",
+    ]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    log = json.loads((out / "train_log.json").read_text())
+    assert log["world_size"] == 2
+    assert log["steps"] == 3
+    assert all(torch.isfinite(torch.tensor(log["losses"])))
+    import model_zoo
+
+    model = model_zoo.from_pretrained(out / "model")
+    assert sum(p.numel() for p in model.parameters()) > 0
