@@ -107,11 +107,12 @@ class HubModel(
 
     def get_config(self) -> dict[str, Any]:
         """The constructor arguments that rebuild this model (JSON-able)."""
-        raise NotImplementedError
+        # abstract (as nn.Module.forward is): every registered model overrides it
+        raise NotImplementedError(f"{type(self).__name__} does not define get_config")
 
     def forward_normalized(self, inputs: Mapping[str, Tensor]) -> Tensor:
         """Logits from already-normalised inputs (the output of :meth:`preprocess`)."""
-        raise NotImplementedError
+        raise NotImplementedError(f"{type(self).__name__} does not define forward_normalized")
 
     def preprocess(self, inputs: Mapping[str, Tensor]) -> dict[str, Tensor]:
         """Validate raw inputs and normalise them (see ``model_zoo._inputs``).

@@ -530,32 +530,39 @@ REMAP_BYTES = 32 << 20
 
 
 class _FrameStore:
-    """The frames table, memory-mapped, handing out copies of rows.
+    """The frames table, memory-mapped, handing out rows.
 
     Pages of a memory map that were read stay resident (and count in the
     process's RSS, which is what schedulers such as Slurm enforce) until the
     map is released. Re-mapping after every :data:`REMAP_BYTES` of image data
-    read keeps peak RSS flat whatever the bag's length; rows handed out are
-    copies, so they outlive the map they came from.
+    read keeps peak RSS flat whatever the bag's length; rows already handed out
+    keep their own map alive until they are dropped.
+
+    The builder numbers frames per time window; the store's table carries the
+    frame index within the sequence (computed once, on the first map).
     """
 
-    def __init__(self, files: Sequence[Path], frame_index: pa.Array, budget: int) -> None:
+    def __init__(
+        self, files: Sequence[Path], shards: Sequence[Any], reports: Sequence[Any], budget: int
+    ) -> None:
         self._files = list(files)
-        self._frame_index = frame_index
         self._budget = budget
-        self._table: pa.Table | None = None
         self._read = 0
-        self.remaps = 0
+        first = _open_frames(self._files)
+        self._frame_index = _frame_index(first, shards, reports)
+        self._table: pa.Table | None = self._indexed(first)
+
+    def _indexed(self, table: pa.Table) -> pa.Table:
+        col = table.schema.get_field_index(schema.FRAME_INDEX)
+        return table.set_column(col, schema.FRAME_INDEX, self._frame_index)
 
     def table(self) -> pa.Table:
         if self._table is None:
-            t = _open_frames(self._files)
-            col = t.schema.get_field_index(schema.FRAME_INDEX)
-            self._table = t.set_column(col, schema.FRAME_INDEX, self._frame_index)
-            self.remaps += 1
+            self._table = self._indexed(_open_frames(self._files))
         return self._table
 
     def take(self, columns: Sequence[str], idx: npt.NDArray[np.int64], nbytes: int) -> pa.Table:
+        """Rows ``idx`` of ``columns``; ``nbytes`` (their image bytes) counts toward a re-map."""
         if self._read >= self._budget:
             self._table, self._read = None, 0
         out = _take_rows(self.table().select(list(columns)), idx)
@@ -640,12 +647,13 @@ def _sha256(path: Path) -> str:
 
 
 def _take_rows(table: pa.Table, idx: npt.NDArray[np.int64]) -> pa.Table:
-    """``table.take(idx)`` that copies only the rows taken.
+    """``table.take(idx)`` that copies at most the rows taken.
 
     Arrow's ``take`` on a chunked column first concatenates every chunk, so on
     the memory-mapped frames table each call copied a whole image column into
     memory: peak memory grew with the bag's length. Slices are zero-copy; runs
-    of consecutive indices become one slice each and only the result is copied.
+    of consecutive indices become one slice each, and only when the result
+    spans several chunks is it copied into one.
     """
     import pyarrow as pa
 
@@ -934,6 +942,10 @@ def convert(
         return _convert(sources, Path(out), (options or ConvertOptions()).validated())
 
 
+#: Arrow's own jemalloc setting (``dirty_decay_ms``), restored after a conversion.
+_JEMALLOC_DEFAULT_DECAY_MS = 1000
+
+
 @contextlib.contextmanager
 def _returning_memory_pool() -> Iterator[None]:
     """Arrow allocations go to a pool that gives freed memory back at once.
@@ -963,10 +975,6 @@ def _returning_memory_pool() -> Iterator[None]:
         pa.set_memory_pool(previous)
         if jemalloc:
             pa.jemalloc_set_decay_ms(_JEMALLOC_DEFAULT_DECAY_MS)
-
-
-#: Arrow's own jemalloc setting (``dirty_decay_ms``), restored after a conversion.
-_JEMALLOC_DEFAULT_DECAY_MS = 1000
 
 
 def _convert(sources: Sequence[str | Path], out: Path, opts: ConvertOptions) -> ConvertResult:
@@ -1003,7 +1011,7 @@ def _convert(sources: Sequence[str | Path], out: Path, opts: ConvertOptions) -> 
         )
         for s in shards
     ]
-    store = _FrameStore(files, _frame_index(_open_frames(files), shards, reports), REMAP_BYTES)
+    store = _FrameStore(files, shards, reports, REMAP_BYTES)
     table = store.table()
     accounting = _accounting(plans, reports)
     sequences = [p.spec.name for p in plans]

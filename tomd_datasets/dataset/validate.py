@@ -280,8 +280,9 @@ def validate_repository(
             rep.files += 1
             p = _contained(root, rel)
             if p is None:
-                where = f"{schema.DATA_DIR}/"
-                rep.add(rel, f"listed in {schema.INFO_FILE} but not a path under {where}")
+                rep.add(
+                    rel, f"listed in {schema.INFO_FILE} but not a path under {schema.DATA_DIR}/"
+                )
                 continue
             if not p.is_file():
                 rep.add(rel, "missing")
