@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from tomd_datasets.errors import ConfigError, DecodeError, FrameError
+from tomd_datasets.errors import ConfigError, DecodeError, FrameError, StreamError
 from tomd_datasets.sources.base import Source
 from tomd_datasets.sources.records import GnssFix, ImuReading, PointCloud, Sample, Stream, Twist
 
@@ -323,9 +323,17 @@ def assemble_frames(
 
     Raises:
         ConfigError: invalid tolerances.
+        StreamError: the source lacks a stream of ``tolerances.require``.
         SourceError: the source fails while reading (damaged bag).
     """
     tol = (tolerances or FrameTolerances()).validated()
+    absent = [s for s in Stream if s in tol.require and s not in source.resolved]
+    if absent:
+        have = "; ".join(f"{t.topic} ({t.msgtype})" for t in source.topics)
+        raise StreamError(
+            f"{source.name}: frames need {' and '.join(str(s) for s in absent)}, which the "
+            f"source does not have; it contains: {have or 'nothing'}"
+        )
     rep = report if report is not None else FrameReport(source.name)
     margin = tol.horizon_ns + tol.lookahead_ns
     read_start = None if start_ns is None else start_ns - margin

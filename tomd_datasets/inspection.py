@@ -3,21 +3,26 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
 
 import numpy as np
+from tqdm import tqdm
 
 from tomd_datasets.errors import DecodeError
-from tomd_datasets.sources import Source, SourceSpec, Stream, TopicInfo, TopicMap, open_source
+from tomd_datasets.labels import ILLUMINATION_LEVELS, illumination_index
+from tomd_datasets.sources import Source, SourceSpec, Stream, TopicMap, open_source
 
 __all__ = ["SourceReport", "StreamReport", "inspect_source"]
 
 
 @dataclass
 class StreamReport:
-    """One stream of a source: counts, rate (Hz, from the median interval) and span (ns)."""
+    """One topic of a source: counts, rate (Hz, from the median interval) and span (ns).
+
+    ``stream`` is the stream the topic map resolved the topic to, or ``""`` for a
+    topic it does not use; ``matched_by`` names the map entry that picked it.
+    """
 
     stream: str
     topic: str
@@ -27,26 +32,32 @@ class StreamReport:
     first_ns: int
     last_ns: int
     backwards: int = 0
+    matched_by: str = ""
 
 
 @dataclass
 class SourceReport:
-    """Everything ``tomd inspect`` prints for one source."""
+    """Everything ``tomd inspect`` prints for one source.
+
+    ``streams`` holds every topic of the source, mapped or not; ``missing`` the
+    streams the topic map marks required that the source lacks (conversion
+    refuses it), ``absent`` the optional ones it lacks.
+    """
 
     name: str
     kind: str
     streams: list[StreamReport] = field(default_factory=list)
-    other_topics: list[TopicInfo] = field(default_factory=list)
+    missing: list[str] = field(default_factory=list)
+    absent: list[str] = field(default_factory=list)
     lux_min: float | None = None
     lux_max: float | None = None
     frames_by_level: dict[str, int] = field(default_factory=dict)
+    lux_by_level: dict[str, int] = field(default_factory=dict)
     undecodable_lux: int = 0
     notes: list[str] = field(default_factory=list)
 
     def to_json(self) -> str:
-        d = asdict(self)
-        d["other_topics"] = [t._asdict() for t in self.other_topics]
-        return json.dumps(d, indent=2)
+        return json.dumps(asdict(self), indent=2)
 
     def render(self) -> str:
         lines = [f"{self.name}  ({self.kind})"]
@@ -58,23 +69,34 @@ class SourceReport:
         )
         for s in self.streams:
             span = (s.last_ns - s.first_ns) / 1e9
-            start = _fmt_time(s.first_ns)
+            start = _fmt_time(s.first_ns) if s.count else "-"
             lines.append(
-                f"  {s.stream:<8} {s.topic:<{w_topic}} {s.msgtype:<{w_type}} {s.count:>7} "
-                f"{s.rate_hz:>8.2f}  {start} +{span:.2f} s"
+                f"  {s.stream or '-':<8} {s.topic:<{w_topic}} {s.msgtype:<{w_type}} "
+                f"{s.count:>7} {s.rate_hz:>8.2f}  {start} +{span:.2f} s"
                 + (f"  ({s.backwards} stamps go backwards)" if s.backwards else "")
             )
-        if self.lux_min is not None:
-            lv = ", ".join(f"{k} {v}" for k, v in self.frames_by_level.items())
+        mapped = [s for s in self.streams if s.stream]
+        if mapped:
+            lines.append("  topic map: " + "; ".join(f"{s.matched_by}" for s in mapped))
+        unmapped = [s.topic for s in self.streams if not s.stream]
+        if unmapped:
+            lines.append(f"  not mapped to a stream: {', '.join(unmapped)}")
+        if self.missing:
             lines.append(
-                f"  lux: {self.lux_min:.2f} .. {self.lux_max:.2f} lx; LiDAR frames by "
-                f"illumination (nearest lux): {lv}"
+                f"  missing required streams: {', '.join(self.missing)} "
+                "(tomd convert refuses this source)"
             )
+        if self.absent:
+            lines.append(f"  optional streams not found: {', '.join(self.absent)}")
+        if self.lux_min is not None:
+            lines.append(f"  lux: {self.lux_min:.2f} .. {self.lux_max:.2f} lx")
+            lv = ", ".join(f"{k} {v}" for k, v in self.lux_by_level.items())
+            lines.append(f"  lux readings by illumination: {lv}")
+            if self.frames_by_level:
+                lv = ", ".join(f"{k} {v}" for k, v in self.frames_by_level.items())
+                lines.append(f"  LiDAR frames by illumination (nearest lux): {lv}")
         if self.undecodable_lux:
             lines.append(f"  lux: {self.undecodable_lux} messages did not decode")
-        if self.other_topics:
-            others = ", ".join(f"{t.topic} ({t.msgtype}, {t.messages})" for t in self.other_topics)
-            lines.append(f"  not mapped: {others}")
         lines += [f"  note: {n}" for n in self.notes]
         return "\n".join(lines)
 
@@ -97,52 +119,57 @@ def inspect_source(
     *,
     progress: bool = False,
 ) -> SourceReport:
-    """Read a source once (decoding only lux) and summarise it.
+    """Read a source once (decoding only lux) and summarise every topic it holds.
+
+    Any readable source is summarised, whatever streams it has; the streams it
+    lacks are listed in the report, not raised.
 
     Raises:
         SourceError: the source cannot be opened (see :func:`open_source`).
     """
-    from tqdm import tqdm
-
-    from tomd_datasets.labels import ILLUMINATION_LEVELS, illumination_index
-
     src: Source
     with open_source(spec, topic_map) as src:
         kind = "released folder" if type(src).__name__ == "ReleasedSource" else "bag"
         report = SourceReport(name=src.name, kind=kind)
-        stamps: dict[Stream, list[int]] = {s: [] for s in src.resolved}
+        stamps: dict[str, list[int]] = {t.topic: [] for t in src.topics}
         lux_t: list[int] = []
         lux_v: list[float] = []
-        total = sum(i.messages for i in src.resolved.values())
+        total = sum(i.messages for i in src.topics)
         bar = tqdm(total=total, unit="msg", desc="inspect", disable=not progress or None)
-        for sample in src.samples():
-            stamps[sample.stream].append(sample.timestamp_ns)
-            if sample.stream is Stream.LUX:
+        for topic, stamp, sample in src.scan():
+            stamps.setdefault(topic, []).append(stamp)
+            if sample is not None and sample.stream is Stream.LUX:
                 try:
                     lux_v.append(float(sample.value()))
-                    lux_t.append(sample.timestamp_ns)
+                    lux_t.append(stamp)
                 except DecodeError:
                     report.undecodable_lux += 1
             bar.update(1)
         bar.close()
-        for stream, info in src.resolved.items():
-            ts = np.asarray(stamps[stream], np.int64)
+        stream_of = {info.topic: stream for stream, info in src.resolved.items()}
+        types = {t.topic: t.msgtype for t in src.topics}
+        order = {src.resolved[s].topic: i for i, s in enumerate(Stream) if s in src.resolved}
+        for topic in sorted(stamps, key=lambda t: (order.get(t, len(Stream)), t)):
+            ts = np.asarray(stamps[topic], np.int64)
+            stream = stream_of.get(topic)
             report.streams.append(
                 StreamReport(
-                    stream=stream.value,
-                    topic=info.topic,
-                    msgtype=info.msgtype,
+                    stream=stream.value if stream is not None else "",
+                    topic=topic,
+                    msgtype=types.get(topic, ""),
                     count=len(ts),
                     rate_hz=_rate(ts),
                     first_ns=int(ts.min()) if len(ts) else 0,
                     last_ns=int(ts.max()) if len(ts) else 0,
                     backwards=int(np.sum(np.diff(ts) < 0)) if len(ts) > 1 else 0,
+                    matched_by=(
+                        src.topic_map.matched_by(stream, src.resolved[stream]) if stream else ""
+                    ),
                 )
             )
-        order = {s: i for i, s in enumerate(Stream)}
-        report.streams.sort(key=lambda r: order[Stream(r.stream)])
-        used = {i.topic for i in src.resolved.values()}
-        report.other_topics = [t for t in src.topics if t.topic not in used]
+        missing = src.topic_map.missing(src.resolved)
+        report.missing = [s.value for s in missing]
+        report.absent = [s.value for s in Stream if s not in src.resolved and s not in missing]
         report.notes = list(getattr(src, "notes", []))
         if lux_v:
             lt = np.asarray(lux_t, np.int64)
@@ -150,14 +177,17 @@ def inspect_source(
             o = np.argsort(lt, kind="stable")
             lt, lv = lt[o], lv[o]
             report.lux_min, report.lux_max = float(lv.min()), float(lv.max())
-            frames = np.asarray(stamps.get(Stream.LIDAR, []), np.int64)
-            idx = _nearest(lt, frames)
-            valid = lv[idx] >= 0
-            levels = illumination_index(np.clip(lv[idx][valid], 0, None))
-            report.frames_by_level = {
-                name: int(np.sum(levels == i)) for i, name in enumerate(ILLUMINATION_LEVELS)
-            }
+            report.lux_by_level = _by_level(lv)
+            lidar = src.resolved.get(Stream.LIDAR)
+            if lidar is not None:
+                frames = np.asarray(stamps[lidar.topic], np.int64)
+                report.frames_by_level = _by_level(lv[_nearest(lt, frames)])
     return report
+
+
+def _by_level(lux: np.ndarray) -> dict[str, int]:
+    levels = illumination_index(lux[lux >= 0])
+    return {name: int(np.sum(levels == i)) for i, name in enumerate(ILLUMINATION_LEVELS)}
 
 
 def _nearest(sorted_t: np.ndarray, query: np.ndarray) -> np.ndarray:
@@ -169,10 +199,3 @@ def _nearest(sorted_t: np.ndarray, query: np.ndarray) -> np.ndarray:
         right = sorted_t[j]
         j = np.where(np.abs(query - left) <= np.abs(right - query), j - 1, j)
     return j
-
-
-def inspect_many(
-    specs: Sequence[SourceSpec], topic_map: TopicMap | None, *, progress: bool
-) -> list[SourceReport]:
-    """:func:`inspect_source` over several sources."""
-    return [inspect_source(s, topic_map, progress=progress) for s in specs]

@@ -66,3 +66,47 @@ def write_bag(path: Path, events, **kw) -> Path:
         for t, s, v in events:
             sink.write(t, s, v)
     return path
+
+
+def write_ros_bag(path: Path, messages) -> Path:
+    """A ROS1 bag written with rosbags' own Writer and typestore, as a ROS tool would.
+
+    ``messages``: (topic, msgtype, t_ns, build) in time order, where ``build(T, header)``
+    makes the message from the typestore's classes ``T`` and a Header stamped t_ns.
+    """
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    T = ts.types
+    conns = {}
+    with Writer(path) as w:
+        for seq, (topic, msgtype, t, build) in enumerate(messages):
+            if topic not in conns:
+                conns[topic] = w.add_connection(topic, msgtype, typestore=ts)
+            stamp = T["builtin_interfaces/msg/Time"](sec=t // 10**9, nanosec=t % 10**9)
+            header = T["std_msgs/msg/Header"](seq=seq, stamp=stamp, frame_id="base")
+            w.write(conns[topic], t, ts.serialize_ros1(build(T, header), msgtype))
+    return path
+
+
+def ros2_copy(bag: Path, dst: Path, storage: str) -> Path:
+    """``bag`` converted by rosbags' converter into a ROS2 bag folder (sqlite3 or mcap)."""
+    from rosbags.convert import convert
+    from rosbags.typesys import Stores, get_typestore
+
+    convert(
+        [bag],
+        dst,
+        dst_storage=storage,
+        dst_version=9,
+        compress=None,
+        compress_mode="file",
+        default_typestore=get_typestore(Stores.ROS1_NOETIC),
+        typestore=None,
+        exclude_topics=(),
+        include_topics=(),
+        exclude_msgtypes=(),
+        include_msgtypes=(),
+    )
+    return dst

@@ -299,6 +299,7 @@ def _first_image_size(spec: SourceSpec, topic_map: TopicMap | None) -> tuple[int
     from tomd_datasets.sources.records import Stream
 
     with open_source(spec, topic_map) as src:
+        src.check_required()
         for sample in src.samples([Stream.LEFT]):
             img = sample.value()
             return int(img.shape[1]), int(img.shape[0])

@@ -18,9 +18,15 @@ _BAG_SUFFIXES = {".bag", ".mcap", ".db3"}
 
 
 class Source(Protocol):
-    """A recording opened for reading (a context manager; see BagSource, ReleasedSource)."""
+    """A recording opened for reading (a context manager; see BagSource, ReleasedSource).
+
+    ``topics`` is everything the recording holds; ``resolved`` the streams the
+    topic map found among them, however few. Opening asks for no stream:
+    :meth:`check_required` is for callers that need the map's required ones.
+    """
 
     name: str
+    topic_map: TopicMap
     topics: list[TopicInfo]
     resolved: dict[Stream, TopicInfo]
 
@@ -33,7 +39,11 @@ class Source(Protocol):
         tb: TracebackType | None,
     ) -> None: ...
 
+    def check_required(self) -> None: ...
+
     def time_span(self) -> tuple[int, int]: ...
+
+    def scan(self) -> Iterator[tuple[str, int, Sample | None]]: ...
 
     def samples(
         self,
@@ -135,6 +145,10 @@ def open_source(
     streams: Sequence[Stream] | None = None,
 ) -> Source:
     """An unopened source for ``spec`` (use it in a ``with`` block).
+
+    Any readable recording opens, whatever streams it has (a LiDAR-only bag, an
+    IMU + GNSS bag); ``source.check_required()`` refuses one without the streams
+    the topic map marks required.
 
     Raises:
         SourceNotFoundError: ``spec`` is a path that holds no single recording.

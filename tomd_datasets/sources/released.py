@@ -438,9 +438,11 @@ class ReleasedSource:
     "topic", a type description and the count. ``notes`` collects assumptions
     made while reading (e.g. a missing fix-status column).
 
+    Opening asks for no stream; :meth:`check_required` refuses a folder without
+    a stream the topic map marks ``required`` (LiDAR, left images).
+
     Raises (on enter):
         SourceNotFoundError: the folder does not exist.
-        StreamError: a required stream (LiDAR, left images) has no folder or no files.
         DecodeError: a CSV is empty, lacks a timestamp column, or has a bad cell;
             a file name is not a timestamp.
     """
@@ -485,23 +487,31 @@ class ReleasedSource:
             spec = self.topic_map[stream]
             found = next((r for r in spec.paths if (self.path / r).exists()), None)
             if found is None:
-                if spec.required:
-                    have = sorted(
-                        str(p.relative_to(self.path)) for p in self.path.glob("*/*") if p.is_dir()
-                    ) or sorted(p.name for p in self.path.iterdir())
-                    raise StreamError(
-                        f"{self.path}: no {stream} data (looked for {', '.join(spec.paths)}); "
-                        f"the folder contains: {', '.join(have) or 'nothing'}"
-                    )
                 continue
             p = self.path / found
             if p.is_dir():
                 self._scan_dir(stream, p, found)
             else:
                 self._read_csv(stream, p, found)
-        for stream in self._wanted:
-            if self.topic_map[stream].required and stream not in self.resolved:
-                raise StreamError(f"{self.path}: {stream} folder holds no files")
+
+    def check_required(self) -> None:
+        """Refuse a folder that lacks a stream the topic map marks ``required``.
+
+        Raises:
+            StreamError: naming the stream, the paths looked for, and what the folder holds.
+        """
+        for stream in self.topic_map.missing(self.resolved, self._wanted):
+            spec = self.topic_map[stream]
+            found = next((r for r in spec.paths if (self.path / r).exists()), None)
+            if found is not None:
+                raise StreamError(f"{self.path}: {stream} folder {found} holds no files")
+            have = sorted(
+                str(p.relative_to(self.path)) for p in self.path.glob("*/*") if p.is_dir()
+            ) or sorted(p.name for p in self.path.iterdir())
+            raise StreamError(
+                f"{self.path}: no {stream} data (looked for {', '.join(spec.paths)}); "
+                f"the folder contains: {', '.join(have) or 'nothing'}"
+            )
 
     def _scan_dir(self, stream: Stream, folder: Path, rel: str) -> None:
         want_ext = {".npy"} if stream is Stream.LIDAR else _IMAGE_EXT
@@ -564,6 +574,15 @@ class ReleasedSource:
         hi = stop_ns if stop_ns is not None else 2**63 - 1
         gens = [self._stream_samples(s, lo, hi) for s in wanted]
         yield from heapq.merge(*gens, key=lambda s: s.timestamp_ns)
+
+    def scan(self) -> Iterator[tuple[str, int, Sample | None]]:
+        """Every sample as ``(topic, stamp_ns, sample)``, the topic as in ``topics``.
+
+        Every file or CSV the folder holds for a stream is one of its streams, so
+        (unlike a bag's) no item comes without its sample.
+        """
+        for sample in self.samples():
+            yield self.resolved[sample.stream].topic, sample.timestamp_ns, sample
 
     def _stream_samples(self, stream: Stream, lo: int, hi: int) -> Iterator[Sample]:
         if stream in self._files:

@@ -252,11 +252,15 @@ class BagSource:
             for sample in src.samples():
                 ...
 
+    Opening asks for no stream: a bag without a camera opens, with only the
+    streams it has in ``resolved``. :meth:`check_required` refuses one that lacks
+    a stream the topic map marks ``required`` (conversion calls it).
+
     Raises (on enter):
         SourceNotFoundError: a path does not exist.
         BagDamagedError: the bag is truncated or unindexed (``tomd salvage`` rebuilds it).
         SourceError: the file is not a bag rosbags can read.
-        StreamError: a required stream is missing, ambiguous, or mistyped.
+        StreamError: a stream's topic is ambiguous or mistyped.
     """
 
     def __init__(
@@ -331,6 +335,14 @@ class BagSource:
         except BaseException:
             self.close()
             raise
+
+    def check_required(self) -> None:
+        """Refuse a bag that lacks a stream the topic map marks ``required``.
+
+        Raises:
+            StreamError: naming the missing streams and every topic the bag holds.
+        """
+        self.topic_map.require(self.resolved, self.topics, source=self.name, streams=self._wanted)
 
     def close(self) -> None:
         if self._reader is not None:
@@ -455,7 +467,32 @@ class BagSource:
         """
         wanted = set(streams) if streams is not None else set(self.resolved)
         topic_stream = {i.topic: s for s, i in self.resolved.items() if s in wanted}
-        conns: list[Connection] = [c for c in self.reader.connections if c.topic in topic_stream]
+        conns = [c for c in self.reader.connections if c.topic in topic_stream]
+        for conn, bag_time, raw in self._read(conns, start_ns, stop_ns):
+            yield self._sample(topic_stream[conn.topic], conn, bag_time, raw)
+
+    def scan(self) -> Iterator[tuple[str, int, Sample | None]]:
+        """Every message of every topic, in bag-time order, decoding nothing.
+
+        Yields ``(topic, stamp_ns, sample)``: the stamp as :meth:`samples` gives it
+        (header stamp, else record time), and the :class:`Sample` where the topic
+        is resolved to a stream (``None`` for topics the map does not use).
+
+        Raises:
+            BagDamagedError: the bag turns out to be damaged while reading.
+        """
+        topic_stream = {i.topic: s for s, i in self.resolved.items()}
+        for conn, bag_time, raw in self._read(list(self.reader.connections), None, None):
+            stream = topic_stream.get(conn.topic)
+            if stream is not None:
+                sample = self._sample(stream, conn, bag_time, raw)
+                yield conn.topic, sample.timestamp_ns, sample
+            else:
+                yield conn.topic, self._stamp(raw, conn.msgtype, bag_time), None
+
+    def _read(
+        self, conns: list[Connection], start_ns: int | None, stop_ns: int | None
+    ) -> Iterator[tuple[Connection, int, bytes]]:
         if not conns:
             return
         it = self.reader.messages(connections=conns, start=start_ns, stop=stop_ns)
@@ -471,22 +508,18 @@ class BagSource:
                     f"{self.name}: bag data is corrupt ({type(err).__name__}: {err}); "
                     "try `tomd salvage`"
                 ) from err
-            stream = topic_stream[conn.topic]
-            if len(raw) > MAX_MESSAGE_BYTES:
-                yield Sample(
-                    stream,
-                    int(bag_time),
-                    conn.topic,
-                    _refuse(self.name, conn.topic, len(raw)),
-                )
-                continue
-            stamp = self._stamp(raw, conn.msgtype, int(bag_time))
-            yield Sample(
-                stream,
-                stamp,
-                conn.topic,
-                _lazy(self._decoders[conn.topic], raw, self.name, conn.topic, stamp),
-            )
+            yield conn, int(bag_time), raw
+
+    def _sample(self, stream: Stream, conn: Connection, bag_time: int, raw: bytes) -> Sample:
+        if len(raw) > MAX_MESSAGE_BYTES:
+            return Sample(stream, bag_time, conn.topic, _refuse(self.name, conn.topic, len(raw)))
+        stamp = self._stamp(raw, conn.msgtype, bag_time)
+        return Sample(
+            stream,
+            stamp,
+            conn.topic,
+            _lazy(self._decoders[conn.topic], raw, self.name, conn.topic, stamp),
+        )
 
 
 def is_ros1_bag(path: Path) -> bool:

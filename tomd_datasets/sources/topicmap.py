@@ -12,8 +12,11 @@ Resolution against a bag, per stream, in two passes:
 2. otherwise detect by type among the topics not yet claimed: one candidate is
    taken, several are narrowed by ``hints``; still several is "ambiguous".
 
-A required stream that resolves to nothing is a :class:`StreamError` that lists
-every topic the source does contain.
+Resolution never asks for a stream: a LiDAR-only bag resolves to its LiDAR.
+Which streams must be there is the business of whoever needs them (conversion
+calls :meth:`TopicMap.require`, the frame assembler checks its own); a required
+stream that resolved to nothing is then a :class:`StreamError` that lists every
+topic the source does contain.
 """
 
 from __future__ import annotations
@@ -121,11 +124,10 @@ class TopicMap:
             custom_numeric: tells whether a message type not in ``types`` still
                 carries a single numeric reading (a vendor lux type); such a type
                 is accepted for LUX when its topic matches a hint or is named.
-            streams: restrict resolution (and the required check) to these.
+            streams: restrict resolution to these.
 
         Raises:
-            StreamError: a named topic has the wrong type, detection is ambiguous,
-                or a required stream is missing.
+            StreamError: a named topic has the wrong type, or detection is ambiguous.
         """
         wanted = list(streams) if streams is not None else list(Stream)
         by_topic = {t.topic: t for t in available}
@@ -177,7 +179,30 @@ class TopicMap:
                 out[stream] = cands[0]
                 claimed[cands[0].topic] = stream
 
-        missing = [s for s in wanted if self.specs[s].required and s not in out]
+        return out
+
+    def missing(
+        self, resolved: Mapping[Stream, TopicInfo], streams: Iterable[Stream] | None = None
+    ) -> list[Stream]:
+        """The streams marked ``required`` (of ``streams``, default all) not in ``resolved``."""
+        wanted = list(streams) if streams is not None else list(Stream)
+        return [s for s in wanted if self.specs[s].required and s not in resolved]
+
+    def require(
+        self,
+        resolved: Mapping[Stream, TopicInfo],
+        available: Sequence[TopicInfo],
+        *,
+        source: str,
+        streams: Iterable[Stream] | None = None,
+    ) -> None:
+        """Refuse a resolution that lacks a ``required`` stream (conversion needs them all).
+
+        Raises:
+            StreamError: naming the missing streams, what was looked for, and every
+                topic ``available`` holds.
+        """
+        missing = self.missing(resolved, streams)
         if missing:
             have = "; ".join(f"{t.topic} ({t.msgtype}, {t.messages} msgs)" for t in available)
             raise StreamError(
@@ -186,7 +211,17 @@ class TopicMap:
                 f"{', '.join(self.specs[missing[0]].types)}); the source contains: "
                 f"{have or 'no topics at all'}"
             )
-        return out
+
+    def matched_by(self, stream: Stream, info: TopicInfo) -> str:
+        """Which entry of the map picked ``info`` for ``stream`` (for ``tomd inspect``)."""
+        spec = self.specs[stream]
+        if info.topic in spec.topics:
+            return f"[{stream}] topics: {info.topic}"
+        if info.topic in spec.paths:
+            return f"[{stream}] paths: {info.topic}"
+        if spec.accepts(info.msgtype):
+            return f"[{stream}] types: {normalize_msgtype(info.msgtype)}"
+        return f"[{stream}] hints: a numeric field of {info.msgtype}"
 
 
 def _strings(value: Any, where: str) -> tuple[str, ...]:

@@ -125,8 +125,10 @@ def test_missing_required_stream_lists_folder(tmp_path):
     d = tmp_path / "seq"
     (d / "Pointclouds").mkdir(parents=True)
     np.save(d / "Pointclouds" / "1718359200000000000.npy", np.ones((4, 4), np.float32))
-    with pytest.raises(StreamError, match=r"no left data \(looked for Images/left\)"):
-        ReleasedSource(d).open()
+    with ReleasedSource(d) as src:
+        assert list(src.resolved) == [Stream.LIDAR]
+        with pytest.raises(StreamError, match=r"no left data \(looked for Images/left\)"):
+            src.check_required()
 
 
 def test_missing_folder(tmp_path):

@@ -170,8 +170,11 @@ def test_salvage_refuses_to_overwrite(tmp_path, bag):
 def test_missing_required_topic_lists_contents(tmp_path, events):
     only_lidar = [e for e in events if e[1] is not Stream.LEFT and e[1] is not Stream.RIGHT]
     bag = write_bag(tmp_path / "nolidar.bag", only_lidar)
-    with pytest.raises(StreamError, match=r"nolidar.bag: no left stream found.*/ouster/points"):
-        BagSource([bag]).open()
+    with BagSource([bag]) as src:  # opening asks for no stream
+        assert Stream.LEFT not in src.resolved
+        assert src.resolved[Stream.LIDAR].topic == "/ouster/points"
+        with pytest.raises(StreamError, match=r"nolidar.bag: no left stream found.*/ouster/points"):
+            src.check_required()
 
 
 def test_wrong_type_on_mapped_topic(tmp_path, events):

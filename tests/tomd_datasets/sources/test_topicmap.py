@@ -61,10 +61,13 @@ def test_ambiguous_detection_is_an_error_listing_candidates():
 def test_missing_required_stream_lists_what_the_source_has():
     tm = default_topic_map()
     topics = [TopicInfo("/ouster/points", PC2, 5), TopicInfo("/tf", "tf2_msgs/msg/TFMessage", 7)]
+    resolved = tm.resolve(topics, source="x.bag")  # resolving asks for nothing
+    assert list(resolved) == [Stream.LIDAR]
+    assert tm.missing(resolved) == [Stream.LEFT]
     with pytest.raises(
         StreamError, match=r"x.bag: no left stream found.*/tf \(tf2_msgs/msg/TFMessage, 7 msgs\)"
     ):
-        tm.resolve(topics, source="x.bag")
+        tm.require(resolved, topics, source="x.bag")
 
 
 def test_wrong_type_on_named_topic():

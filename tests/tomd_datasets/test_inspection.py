@@ -1,0 +1,212 @@
+"""``tomd inspect`` and ``open_source`` on recordings without a camera, as ROS tools write them."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from bagkit import MS, T0, ros2_copy, write_ros_bag
+
+from tomd_datasets.cli import main
+from tomd_datasets.errors import StreamError
+from tomd_datasets.frames import assemble_frames
+from tomd_datasets.sources import Stream, open_source
+
+PC2 = "sensor_msgs/msg/PointCloud2"
+SCAN = "sensor_msgs/msg/LaserScan"
+ODOM = "nav_msgs/msg/Odometry"
+IMU = "sensor_msgs/msg/Imu"
+FIX = "sensor_msgs/msg/NavSatFix"
+N_CLOUDS = 6
+BEAMS, COLS = 2, 5
+
+
+def _cloud(k):
+    def build(T, header):
+        F = T["sensor_msgs/msg/PointField"]
+        fields = [
+            F(name="x", offset=0, datatype=7, count=1),
+            F(name="y", offset=4, datatype=7, count=1),
+            F(name="z", offset=8, datatype=7, count=1),
+            F(name="intensity", offset=12, datatype=7, count=1),
+            F(name="ring", offset=16, datatype=4, count=1),
+        ]
+        pts = np.zeros(
+            BEAMS * COLS, [("xyz", "<f4", 3), ("i", "<f4"), ("ring", "<u2"), ("pad", "V2")]
+        )
+        pts["xyz"][:, 0] = np.arange(BEAMS * COLS) + k
+        pts["xyz"][:, 2] = 0.25
+        pts["i"] = 7.0
+        pts["ring"] = np.repeat(np.arange(BEAMS), COLS)
+        return T[PC2](
+            header=header,
+            height=BEAMS,
+            width=COLS,
+            fields=fields,
+            is_bigendian=False,
+            point_step=20,
+            row_step=20 * COLS,
+            data=pts.view(np.uint8),
+            is_dense=True,
+        )
+
+    return build
+
+
+def _scan(T, header):
+    return T[SCAN](
+        header=header,
+        angle_min=-1.0,
+        angle_max=1.0,
+        angle_increment=0.5,
+        time_increment=0.0,
+        scan_time=0.1,
+        range_min=0.1,
+        range_max=30.0,
+        ranges=np.full(5, 2.0, np.float32),
+        intensities=np.zeros(5, np.float32),
+    )
+
+
+def _odom(T, header):
+    G = T
+    pose = G["geometry_msgs/msg/PoseWithCovariance"](
+        pose=G["geometry_msgs/msg/Pose"](
+            position=G["geometry_msgs/msg/Point"](x=1.0, y=0.0, z=0.0),
+            orientation=G["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+        ),
+        covariance=np.zeros(36),
+    )
+    v = G["geometry_msgs/msg/Vector3"](x=0.2, y=0.0, z=0.0)
+    twist = G["geometry_msgs/msg/TwistWithCovariance"](
+        twist=G["geometry_msgs/msg/Twist"](linear=v, angular=v), covariance=np.zeros(36)
+    )
+    return T[ODOM](header=header, child_frame_id="base_link", pose=pose, twist=twist)
+
+
+def _imu(T, header):
+    v = T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=9.81)
+    q = T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)
+    z9 = np.zeros(9)
+    return T[IMU](
+        header=header,
+        orientation=q,
+        orientation_covariance=z9,
+        angular_velocity=v,
+        angular_velocity_covariance=z9,
+        linear_acceleration=v,
+        linear_acceleration_covariance=z9,
+    )
+
+
+def _fix(T, header):
+    st = T["sensor_msgs/msg/NavSatStatus"](status=2, service=1)
+    return T[FIX](
+        header=header,
+        status=st,
+        latitude=54.77,
+        longitude=-1.57,
+        altitude=60.0,
+        position_covariance=np.zeros(9),
+        position_covariance_type=0,
+    )
+
+
+@pytest.fixture
+def lidar_bag(tmp_path):
+    """A LiDAR-only recording: 10 Hz clouds, 20 Hz laser scans, 50 Hz odometry over 0.5 s."""
+    msgs = []
+    for k in range(N_CLOUDS):
+        msgs.append(("/velodyne_points", PC2, T0 + k * 100 * MS, _cloud(k)))
+    for k in range(N_CLOUDS * 2 - 1):
+        msgs.append(("/scan", SCAN, T0 + k * 50 * MS + 1, _scan))
+    for k in range(N_CLOUDS * 5 - 4):
+        msgs.append(("/odom", ODOM, T0 + k * 20 * MS + 2, _odom))
+    msgs.sort(key=lambda m: m[2])
+    return write_ros_bag(tmp_path / "lidar_only.bag", msgs)
+
+
+@pytest.fixture
+def nav_bag(tmp_path):
+    """IMU (100 Hz), GNSS (5 Hz) and odometry (20 Hz): no LiDAR, no camera."""
+    msgs = [("/imu/data", IMU, T0 + k * 10 * MS, _imu) for k in range(41)]
+    msgs += [("/fix", FIX, T0 + k * 200 * MS + 3, _fix) for k in range(3)]
+    msgs += [("/odom", ODOM, T0 + k * 50 * MS + 5, _odom) for k in range(9)]
+    msgs.sort(key=lambda m: m[2])
+    return write_ros_bag(tmp_path / "nav.bag", msgs)
+
+
+LIDAR_ROWS = {  # topic: (stream, type, count, rate Hz)
+    "/velodyne_points": ("lidar", PC2, N_CLOUDS, 10.0),
+    "/scan": ("", SCAN, 11, 20.0),
+    "/odom": ("", ODOM, 26, 50.0),
+}
+NAV_ROWS = {
+    "/imu/data": ("imu", IMU, 41, 100.0),
+    "/fix": ("gnss", FIX, 3, 5.0),
+    "/odom": ("", ODOM, 9, 20.0),
+}
+
+
+def _check_json(out, rows, missing):
+    data = json.loads(out)
+    got = {s["topic"]: s for s in data["streams"]}
+    assert set(got) == set(rows)
+    for topic, (stream, msgtype, count, rate) in rows.items():
+        s = got[topic]
+        assert (s["stream"], s["msgtype"], s["count"]) == (stream, msgtype, count), topic
+        assert s["rate_hz"] == pytest.approx(rate, rel=1e-6), topic
+        assert s["last_ns"] - s["first_ns"] == pytest.approx((count - 1) * 1e9 / rate), topic
+        assert bool(s["matched_by"]) == bool(stream)
+    assert data["missing"] == missing
+    return data
+
+
+@pytest.mark.parametrize("storage", ["bag", "sqlite3", "mcap"])
+def test_inspect_lidar_only_recording(lidar_bag, tmp_path, storage, capsys):
+    src = lidar_bag if storage == "bag" else ros2_copy(lidar_bag, tmp_path / storage, storage)
+    assert main(["inspect", str(src), "--json", "--quiet"]) == 0
+    data = _check_json(capsys.readouterr().out, LIDAR_ROWS, ["left"])
+    lidar = next(s for s in data["streams"] if s["stream"] == "lidar")
+    assert lidar["matched_by"] == "[lidar] types: sensor_msgs/msg/PointCloud2"
+    assert main(["inspect", str(src), "--quiet"]) == 0
+    table = capsys.readouterr().out
+    for topic, (stream, msgtype, count, _) in LIDAR_ROWS.items():
+        row = next(ln for ln in table.splitlines() if f" {topic} " in ln)
+        assert row.split()[:4] == [stream or "-", topic, msgtype, str(count)]
+    assert "missing required streams: left (tomd convert refuses this source)" in table
+    assert "not mapped to a stream: /odom, /scan" in table
+
+
+@pytest.mark.parametrize("storage", ["bag", "sqlite3", "mcap"])
+def test_inspect_imu_gnss_recording(nav_bag, tmp_path, storage, capsys):
+    src = nav_bag if storage == "bag" else ros2_copy(nav_bag, tmp_path / storage, storage)
+    assert main(["inspect", str(src), "--json", "--quiet"]) == 0
+    data = _check_json(capsys.readouterr().out, NAV_ROWS, ["lidar", "left"])
+    assert data["absent"] == ["right", "lux", "cmd_vel"]
+
+
+@pytest.mark.parametrize("storage", ["bag", "mcap"])
+def test_lidar_only_clouds_read_through_open_source(lidar_bag, tmp_path, storage):
+    path = lidar_bag if storage == "bag" else ros2_copy(lidar_bag, tmp_path / "m", "mcap")
+    with open_source(path) as src:
+        assert list(src.resolved) == [Stream.LIDAR]
+        clouds = [s.value() for s in src.samples()]
+        with pytest.raises(StreamError, match="no left stream found"):
+            src.check_required()
+        with pytest.raises(StreamError, match="frames need left"):
+            next(assemble_frames(src, "x"))
+    assert len(clouds) == N_CLOUDS
+    for k, pc in enumerate(clouds):
+        assert (pc.height, pc.width) == (BEAMS, COLS)
+        assert pc.points.dtype.names == ("x", "y", "z", "intensity", "ring")
+        assert pc.points.dtype.itemsize == 20
+        np.testing.assert_array_equal(pc.points["x"], np.arange(BEAMS * COLS) + k)
+        np.testing.assert_array_equal(pc.points["ring"], np.repeat(np.arange(BEAMS), COLS))
+        assert (pc.points["z"] == np.float32(0.25)).all()
+
+
+def test_convert_still_refuses_a_lidar_only_bag(lidar_bag, tmp_path, capsys):
+    assert main(["convert", str(lidar_bag), "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    assert "no left stream found" in capsys.readouterr().err
