@@ -156,7 +156,13 @@ class Frame:
 
 @dataclass
 class FrameReport:
-    """The accounting of one source: ``kept + sum(dropped) == read``."""
+    """The accounting of one source: ``kept + sum(dropped) == read``.
+
+    ``decodes`` counts, per stream, the decodes that worked (``ok``) and failed
+    (``failed``, with the ``first`` failure's message): a stream none of whose
+    messages decodes is not damaged data but the wrong data, and :meth:`check`
+    says so once instead of counting a drop per frame.
+    """
 
     source: str
     read: int = 0
@@ -165,23 +171,46 @@ class FrameReport:
     missing: dict[str, int] = field(default_factory=dict)
     messages: dict[str, int] = field(default_factory=dict)
     decode_errors: list[str] = field(default_factory=list)
+    decodes: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def drop(self, reason: DropReason, detail: str | None = None) -> None:
         self.dropped[reason.value] = self.dropped.get(reason.value, 0) + 1
         if detail is not None and len(self.decode_errors) < 100:
             self.decode_errors.append(detail)
 
+    def decoded(self, stream: Stream, error: DecodeError | None = None) -> None:
+        """Count one decode of ``stream``: it worked, or it raised ``error``."""
+        d = self.decodes.setdefault(stream.value, {"ok": 0, "failed": 0, "first": None})
+        if error is None:
+            d["ok"] += 1
+            return
+        d["failed"] += 1
+        if d["first"] is None:
+            d["first"] = str(error)
+
     @property
     def dropped_total(self) -> int:
         return sum(self.dropped.values())
 
     def check(self) -> None:
-        """Raise :class:`FrameError` if the books do not balance (a bug, never expected)."""
+        """Check the books of a whole sequence.
+
+        Raises:
+            DecodeError: every decode of a stream failed, naming the stream and the
+                first failure (its topic and cause).
+            FrameError: the books do not balance (a bug, never expected).
+        """
         if self.kept + self.dropped_total != self.read:
             raise FrameError(
                 f"{self.source}: accounting broken: kept {self.kept} + dropped "
                 f"{self.dropped_total} != read {self.read}"
             )
+        for stream, d in sorted(self.decodes.items()):
+            if d["failed"] and not d["ok"]:
+                raise DecodeError(
+                    f"{self.source}: no {stream} message decodes ({d['failed']} tried, none "
+                    f"worked); the first: {d['first']}"
+                )
 
     def merge(self, other: FrameReport) -> FrameReport:
         """Sum of two reports of the same source (shards of one sequence)."""
@@ -196,6 +225,12 @@ class FrameReport:
             for k, v in src.items():
                 out.messages[k] = out.messages.get(k, 0) + v
         out.decode_errors = (self.decode_errors + other.decode_errors)[:100]
+        for tally in (self.decodes, other.decodes):
+            for k, counts in tally.items():
+                d = out.decodes.setdefault(k, {"ok": 0, "failed": 0, "first": None})
+                d["ok"] += int(counts["ok"])
+                d["failed"] += int(counts["failed"])
+                d["first"] = d["first"] or counts["first"]
         return out
 
     def to_dict(self) -> dict[str, Any]:
@@ -207,6 +242,7 @@ class FrameReport:
             "missing_optional": dict(sorted(self.missing.items())),
             "messages": dict(sorted(self.messages.items())),
             "decode_errors": list(self.decode_errors),
+            "decodes": {k: dict(v) for k, v in sorted(self.decodes.items())},
         }
 
 
@@ -296,8 +332,20 @@ class _Buffer:
         return before, after
 
 
-def _decode(s: Sample) -> Any:
-    return s.value()
+def _tallied(sample: Sample, rep: FrameReport) -> Sample:
+    """``sample`` with its decodes counted in ``rep`` (see :meth:`FrameReport.check`)."""
+    inner = sample.decode
+
+    def decode() -> Any:
+        try:
+            value = inner()
+        except DecodeError as err:
+            rep.decoded(sample.stream, err)
+            raise
+        rep.decoded(sample.stream)
+        return value
+
+    return Sample(sample.stream, sample.timestamp_ns, sample.topic, decode)
 
 
 def assemble_frames(
@@ -360,7 +408,8 @@ def assemble_frames(
         for s, buf in buffers.items():
             buf.prune(oldest - tol.stream_ns(s), keep_last=s is Stream.CMD_VEL)
 
-    for n, sample in enumerate(source.samples(streams, start_ns=read_start, stop_ns=read_stop)):
+    for n, raw in enumerate(source.samples(streams, start_ns=read_start, stop_ns=read_stop)):
+        sample = _tallied(raw, rep)
         t = sample.timestamp_ns
         if in_window(t):
             # the margin around a window is read by its neighbours too: count each

@@ -212,21 +212,49 @@ def test_gnss_nearest_within_tolerance():
 
 
 def test_corrupt_optional_stream_drops_frame_with_reason():
+    sec = 1000 * MS
     samples = [
         _s(Stream.LIDAR, T0, _cloud(0)),
         _s(Stream.LEFT, T0, _img(0)),
         _bad(Stream.LUX, T0 + 5 * MS),
+        _s(Stream.LIDAR, T0 + sec, _cloud(1)),
+        _s(Stream.LEFT, T0 + sec, _img(1)),
+        _s(Stream.LUX, T0 + sec + 5 * MS, 40.0),
     ]
     rep = FrameReport("mem")
-    assert list(assemble_frames(ListSource(samples), "seq", report=rep)) == []
+    frames = list(assemble_frames(ListSource(samples), "seq", report=rep))
+    assert [(f.index, f.lux) for f in frames] == [(1, 40.0)]
     assert rep.dropped == {DropReason.CORRUPT_PAYLOAD.value: 1}
+    assert rep.decodes["lux"] == {"ok": 1, "failed": 1, "first": f"bad lux at {T0 + 5 * MS}"}
 
 
 def test_corrupt_left_image_drops_frame():
-    samples = [_s(Stream.LIDAR, T0, _cloud(0)), _bad(Stream.LEFT, T0 + MS)]
+    samples = [
+        _s(Stream.LIDAR, T0, _cloud(0)),
+        _bad(Stream.LEFT, T0 + MS),
+        _s(Stream.LIDAR, T0 + 100 * MS, _cloud(1)),
+        _s(Stream.LEFT, T0 + 101 * MS, _img(1)),
+    ]
     rep = FrameReport("mem")
-    assert list(assemble_frames(ListSource(samples), "seq", report=rep)) == []
+    assert [f.index for f in assemble_frames(ListSource(samples), "seq", report=rep)] == [1]
     assert rep.dropped == {DropReason.CORRUPT_LEFT_IMAGE.value: 1}
+
+
+@pytest.mark.parametrize("stream", [Stream.LEFT, Stream.LUX])
+def test_a_stream_none_of_whose_messages_decodes_is_one_error(stream):
+    """Not 50 counted drops: one error naming the stream and the first failure."""
+    samples = []
+    for k in range(50):
+        t = T0 + k * 100 * MS
+        samples += [_s(Stream.LIDAR, t, _cloud(k)), _s(Stream.LEFT, t + MS, _img(k))]
+        samples.append(_s(Stream.LUX, t + 2 * MS, 10.0))
+    samples = [_bad(s.stream, s.timestamp_ns) if s.stream is stream else s for s in samples]
+    with pytest.raises(
+        DecodeError,
+        match=rf"mem: no {stream} message decodes \(\d+ tried, none worked\); "
+        rf"the first: bad {stream} at {T0 + (1 if stream is Stream.LEFT else 2) * MS}$",
+    ):
+        list(assemble_frames(ListSource(samples), "seq"))
 
 
 def test_windows_reproduce_the_whole_run():

@@ -148,6 +148,7 @@ class ShardReport:
             missing=dict(f["missing_optional"]),
             messages=dict(f["messages"]),
             decode_errors=list(f["decode_errors"]),
+            decodes={k: dict(v) for k, v in f.get("decodes", {}).items()},
         )
         return ShardReport(
             int(d["shard"]), str(d["sequence"]), rep, int(d["rows"]), list(d["matched_annotations"])

@@ -127,7 +127,7 @@ def _classify(p: Path, topic_map: TopicMap | None) -> list[SourceSpec]:
     if p.is_file() and p.suffix.lower() in _BAG_SUFFIXES:
         return [SourceSpec("bag", (p,), p.stem)]
     if p.is_file() and p.name.endswith(".bag.active"):
-        from tomd_datasets.sources.rosbag import is_ros1_bag
+        from tomd_datasets.sources._ros1 import is_ros1_bag
 
         if is_ros1_bag(p):  # a recording that was never closed: readable after salvage
             return [SourceSpec("bag", (p,), p.name[: -len(".bag.active")])]

@@ -19,9 +19,11 @@ Decoding, by message type (dispatch is on the connection's type, never on size):
 from __future__ import annotations
 
 import bz2
+import importlib.metadata
 import os
 import struct
 import tempfile
+import traceback
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from types import TracebackType
@@ -32,6 +34,7 @@ import numpy as np
 import numpy.typing as npt
 from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.interfaces import Connection, Nodetype
+from rosbags.rosbag1 import Reader as Reader1
 from rosbags.rosbag1 import ReaderError as Reader1Error
 from rosbags.rosbag2 import ReaderError as Reader2Error
 from rosbags.serde import SerdeError
@@ -39,9 +42,19 @@ from rosbags.serde import SerdeError
 from tomd_datasets.errors import (
     BagDamagedError,
     DecodeError,
+    DependencyError,
     SourceError,
     SourceNotFoundError,
     StreamError,
+)
+from tomd_datasets.sources._ros1 import (
+    MAGIC,
+    MAX_RECORD_HEADER,
+    Op,
+    field_uint,
+    is_ros1_bag,
+    parse_header,
+    record_op,
 )
 from tomd_datasets.sources.records import (
     GnssFix,
@@ -71,9 +84,6 @@ MAX_MESSAGE_BYTES = 256 << 20
 #: once it passes its threshold (rosbag: 768 KiB, rosbags: 1 MiB), so a chunk holds
 #: at most the threshold plus one message.
 _CHUNK_SLACK = 16 << 20
-#: A ROS1 record header is a few hundred bytes (a connection's data ~10 kB).
-_MAX_RECORD_HEADER = 1 << 20
-_ROS1_MAGIC = b"#ROSBAG V2.0\n"
 
 _PF_TYPES: dict[int, str] = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 _NUMERIC = {
@@ -91,20 +101,23 @@ _NUMERIC = {
 _LUX_FIELD_PREFERENCE = ("lux", "illuminance", "value", "data")
 _BAG_ERRORS = (AnyReaderError, Reader1Error, Reader2Error)
 # What rosbags lets escape on damaged input besides its own errors (found by
-# tests/reliability/test_fuzz_bags.py): bad lengths and fields, failed asserts on
-# index layout and stamps, lz4's RuntimeError, bz2's OSError.
+# tests/reliability/test_fuzz_bags.py): bad lengths and fields, bz2's OSError.
+# Not AssertionError, RuntimeError or KeyError: from anywhere but the two data
+# checks of rosbags' ROS1 message loop (see _ros1_record_mismatch) they are bugs,
+# ours or an incompatible rosbags release's, and must surface as such.
 _BACKEND_ERRORS = (
     struct.error,
     ValueError,
-    KeyError,
     IndexError,
     EOFError,
     OSError,
-    AssertionError,
-    RuntimeError,
     OverflowError,
     SerdeError,
 )
+# What a deserialiser raises on a payload that does not fit its type (a short
+# buffer, a bad length or string). TypeError and AttributeError are not here: a
+# decoder that raises them is wrong, not the data.
+_PAYLOAD_ERRORS = (SerdeError, ValueError, IndexError, OverflowError, struct.error)
 
 
 def cloud_dtype(fields: Sequence[Any], point_step: int, is_bigendian: bool) -> np.dtype[Any]:
@@ -508,6 +521,13 @@ class BagSource:
                     f"{self.name}: bag data is corrupt ({type(err).__name__}: {err}); "
                     "try `tomd salvage`"
                 ) from err
+            except (AssertionError, KeyError) as err:
+                if not _ros1_record_mismatch(err):
+                    raise
+                raise BagDamagedError(
+                    f"{self.name}: a message record disagrees with the bag's index "
+                    f"({_ros1_record_mismatch(err)}); try `tomd salvage`"
+                ) from err
             yield conn, int(bag_time), raw
 
     def _sample(self, stream: Stream, conn: Connection, bag_time: int, raw: bytes) -> Sample:
@@ -520,15 +540,6 @@ class BagSource:
             conn.topic,
             _lazy(self._decoders[conn.topic], raw, self.name, conn.topic, stamp),
         )
-
-
-def is_ros1_bag(path: Path) -> bool:
-    """True when ``path`` starts with the ROS1 bag 2.0 magic line."""
-    try:
-        with path.open("rb") as f:
-            return f.read(13) == b"#ROSBAG V2.0\n"
-    except OSError:
-        return False
 
 
 class _Ros1File:
@@ -555,38 +566,19 @@ class _Ros1File:
             raise self.fail(f"{what} claims {n} bytes, only {left} are left")
         return bytes(self.f.read(n))
 
-    def header(self, what: str, op: int) -> dict[str, bytes]:
-        raw = self.take(self.u32(what), what, _MAX_RECORD_HEADER)
-        fields = _header_fields(raw)
-        if fields is None or fields.get("op") != bytes([op]):
+    def header(self, what: str, op: Op) -> dict[str, bytes]:
+        raw = self.take(self.u32(what), what, MAX_RECORD_HEADER)
+        fields = parse_header(raw)
+        if fields is None or record_op(fields) is not op:
             raise self.fail(f"{what} is not a valid record header")
         return fields
 
 
-def _header_fields(raw: bytes) -> dict[str, bytes] | None:
-    """``len, key=value`` fields of a record header, or None when malformed."""
-    out: dict[str, bytes] = {}
-    pos = 0
-    while pos < len(raw):
-        if pos + 4 > len(raw):
-            return None
-        n = int.from_bytes(raw[pos : pos + 4], "little")
-        pos += 4
-        if n > len(raw) - pos:
-            return None
-        key, sep, value = raw[pos : pos + n].partition(b"=")
-        if not sep:
-            return None
-        out[key.decode("latin-1")] = value
-        pos += n
-    return out
-
-
 def _uint(fields: dict[str, bytes], key: str, nbytes: int, rf: _Ros1File, what: str) -> int:
-    value = fields.get(key)
-    if value is None or len(value) != nbytes:
+    value = field_uint(fields, key, nbytes)
+    if value is None:
         raise rf.fail(f"{what} has no valid {key!r} field")
-    return int.from_bytes(value, "little")
+    return value
 
 
 def check_ros1_layout(path: Path) -> dict[int, tuple[str, int]]:
@@ -613,10 +605,10 @@ def check_ros1_layout(path: Path) -> dict[int, tuple[str, int]]:
     size = path.stat().st_size
     chunks: dict[int, tuple[str, int]] = {}
     with path.open("rb") as f:
-        if f.read(len(_ROS1_MAGIC)) != _ROS1_MAGIC:
+        if f.read(len(MAGIC)) != MAGIC:
             return chunks  # not ROS1 2.0: rosbags says what it is
         rf = _Ros1File(f, size, name)
-        bag = rf.header("bag header", 3)
+        bag = rf.header("bag header", Op.BAG_HEADER)
         index_pos = _uint(bag, "index_pos", 8, rf, "bag header")
         conn_count = _uint(bag, "conn_count", 4, rf, "bag header")
         chunk_count = _uint(bag, "chunk_count", 4, rf, "bag header")
@@ -629,13 +621,13 @@ def check_ros1_layout(path: Path) -> dict[int, tuple[str, int]]:
         f.seek(index_pos)
         conn_ids: set[int] = set()
         for _ in range(conn_count):  # each record takes >= 8 bytes: bounded by the file
-            conn = rf.header("connection record", 7)
+            conn = rf.header("connection record", Op.CONNECTION)
             conn_ids.add(_uint(conn, "conn", 4, rf, "connection record"))
-            if _header_fields(rf.take(rf.u32("connection"), "connection")) is None:
+            if parse_header(rf.take(rf.u32("connection"), "connection")) is None:
                 raise rf.fail("connection record data is malformed")
         infos: list[tuple[int, int]] = []
         for _ in range(chunk_count):
-            info = rf.header("chunk info record", 6)
+            info = rf.header("chunk info record", Op.CHUNK_INFO)
             if _uint(info, "ver", 4, rf, "chunk info") != 1:
                 raise rf.fail("chunk info version is not 1")
             pos = _uint(info, "chunk_pos", 8, rf, "chunk info")
@@ -655,7 +647,7 @@ def check_ros1_layout(path: Path) -> dict[int, tuple[str, int]]:
             if not data_start <= pos < index_pos:
                 raise rf.fail(f"chunk position {pos} lies outside the data section")
             f.seek(pos)
-            chunk = rf.header("chunk record", 5)
+            chunk = rf.header("chunk record", Op.CHUNK)
             declared = _uint(chunk, "size", 4, rf, "chunk record")
             kind = chunk.get("compression", b"").decode("latin-1")
             datasize = rf.u32("chunk data")
@@ -678,13 +670,13 @@ def check_ros1_layout(path: Path) -> dict[int, tuple[str, int]]:
                 # each must be 47 header bytes with the same fields in the same order
                 hlen = rf.u32("index record")
                 raw = rf.take(hlen, "index record", 47)
-                fields = _header_fields(raw)
+                fields = parse_header(raw)
                 keys = list(fields) if fields is not None else None
                 if (
                     hlen != 47
                     or fields is None
-                    or fields.get("op") != b"\x04"
-                    or fields.get("ver") != b"\x01\x00\x00\x00"
+                    or record_op(fields) is not Op.INDEX_DATA
+                    or field_uint(fields, "ver", 4) != 1
                     or sorted(keys or ()) != ["conn", "count", "op", "ver"]
                     or (layout is not None and keys != layout)
                 ):
@@ -734,7 +726,10 @@ def _capped(kind: str, limit: int) -> Callable[[bytes], bytes]:
     def run(data: bytes) -> bytes:
         if kind not in ("lz4", "bz2"):
             return data
-        out, _, over = decompress_bounded(kind, data, limit)
+        try:
+            out, _, over = decompress_bounded(kind, data, limit)
+        except (RuntimeError, OSError, EOFError) as err:  # lz4's and bz2's "corrupt data"
+            raise Reader1Error(f"{kind} chunk does not decompress ({err}; damaged)") from err
         if over:
             raise Reader1Error(f"chunk decompresses past its declared {limit} bytes (damaged)")
         return out
@@ -746,17 +741,62 @@ def _cap_chunks(reader: AnyReader, layouts: Sequence[dict[int, tuple[str, int]] 
     """Swap rosbags' decompressors for ones capped at each chunk's declared size.
 
     A damaged or hostile lz4/bz2 chunk (or an lz4 frame declaring a huge content
-    size) would otherwise decompress into as much memory as it likes. Uses the
-    ROS1 reader's ``chunks`` table; readers without it are left as they are.
+    size) would otherwise decompress into as much memory as it likes. This
+    reaches into rosbags' internals (``AnyReader.readers``, the ROS1 reader's
+    ``chunks`` table of ``Chunk(datasize, datapos, decompressor)``), as of the
+    releases pyproject.toml allows; ``layouts`` holds one entry per path (None
+    for a path that is not ROS1).
+
+    Raises:
+        DependencyError: those internals are not as expected (another rosbags
+            release): refused rather than reading without the memory bound.
     """
-    for sub, layout in zip(getattr(reader, "readers", ()), layouts, strict=False):
-        table = getattr(sub, "chunks", None)
-        if layout is None or not isinstance(table, dict):
+    subs = getattr(reader, "readers", None)
+    if not isinstance(subs, list) or len(subs) != len(layouts):
+        raise _internals_changed("AnyReader.readers is not one reader per path")
+    for sub, layout in zip(subs, layouts, strict=True):
+        if layout is None:
             continue
+        table = getattr(sub, "chunks", None)
+        if not isinstance(sub, Reader1) or not isinstance(table, dict):
+            raise _internals_changed("the ROS1 reader has no dict of chunks")
+        if set(table) != set(layout):
+            raise _internals_changed("the ROS1 reader's chunks are not the bag's chunk records")
         for pos, chunk in list(table.items()):
-            kind, declared = layout.get(pos, ("none", 0))
-            if kind != "none" and hasattr(chunk, "_replace"):
+            if getattr(chunk, "_fields", None) != ("datasize", "datapos", "decompressor"):
+                raise _internals_changed(f"a chunk is {type(chunk).__name__}, not Chunk")
+            kind, declared = layout[pos]
+            if kind != "none":
                 table[pos] = chunk._replace(decompressor=_capped(kind, declared))
+
+
+def _internals_changed(what: str) -> DependencyError:
+    return DependencyError(
+        f"rosbags {importlib.metadata.version('rosbags')} is not a release this package "
+        f"supports ({what}); without those internals it cannot bound the memory a "
+        "compressed chunk takes. Install the rosbags version pyproject.toml names."
+    )
+
+
+def _ros1_record_mismatch(err: BaseException) -> str | None:
+    """What a rosbags ROS1 data check found, or None when ``err`` came from elsewhere.
+
+    ``Reader.messages`` asserts that a record's time equals its index entry's and
+    looks its connection id up in a dict: on a damaged record these raise
+    AssertionError and KeyError *in that function*. Raised anywhere else, the
+    same exceptions are bugs and are not taken for damage.
+    """
+    tb = traceback.extract_tb(err.__traceback__)
+    if not tb:
+        return None
+    last = tb[-1]
+    if Path(last.filename).parts[-3:] != ("rosbags", "rosbag1", "reader.py"):
+        return None
+    if last.name != "messages":
+        return None
+    if isinstance(err, AssertionError):
+        return "record time differs from the index"
+    return f"record names unknown connection {err}"
 
 
 def _refuse(name: str, topic: str, size: int) -> Callable[[], Any]:
@@ -776,17 +816,7 @@ def _lazy(
             return fn(raw)
         except DecodeError as err:
             raise DecodeError(f"{name}: {topic} at {stamp} ns: {err}") from err
-        except (
-            AnyReaderError,
-            SerdeError,
-            ValueError,
-            IndexError,
-            KeyError,
-            TypeError,
-            OverflowError,
-            struct.error,
-            AttributeError,
-        ) as err:
+        except _PAYLOAD_ERRORS as err:
             raise DecodeError(
                 f"{name}: {topic} at {stamp} ns: payload does not decode "
                 f"({type(err).__name__}: {err})"

@@ -23,13 +23,19 @@ from pathlib import Path
 from typing import BinaryIO
 
 from tomd_datasets.errors import BagDamagedError, ConfigError, SourceError, SourceNotFoundError
+from tomd_datasets.sources._ros1 import (
+    MAGIC,
+    MAX_RECORD_HEADER,
+    Op,
+    field_time,
+    field_uint,
+    parse_header,
+    record_op,
+)
 from tomd_datasets.sources.topicmap import normalize_msgtype
 
 __all__ = ["SalvageReport", "salvage_bag"]
 
-_MAGIC = b"#ROSBAG V2.0\n"
-_OP_MSG, _OP_BAGHDR, _OP_IDX, _OP_CHUNK, _OP_CHUNKINFO, _OP_CONN = 2, 3, 4, 5, 6, 7
-_MAX_HEADER = 1 << 20  # a record header is a few hundred bytes (a connection's is ~10 kB)
 _MAX_DATA = 1 << 30  # no chunk or message of a real bag is a GiB
 # Malformed fields of one record (a flipped byte, a cut value): that record is lost
 # and counted, the walk goes on with the next one.
@@ -78,21 +84,9 @@ class _Cut(Exception):
 
 
 def _fields(buf: bytes, where: str) -> dict[str, bytes]:
-    out: dict[str, bytes] = {}
-    pos = 0
-    while pos < len(buf):
-        if pos + 4 > len(buf):
-            raise BagDamagedError(f"{where}: record header field is cut")
-        (n,) = struct.unpack_from("<I", buf, pos)
-        pos += 4
-        if n > len(buf) - pos:
-            raise BagDamagedError(f"{where}: record header field of {n} bytes overruns header")
-        item = buf[pos : pos + n]
-        pos += n
-        key, sep, value = item.partition(b"=")
-        if not sep:
-            raise BagDamagedError(f"{where}: record header field without '='")
-        out[key.decode("latin-1")] = value
+    out = parse_header(buf)
+    if out is None:
+        raise BagDamagedError(f"{where}: record header fields are malformed")
     return out
 
 
@@ -108,7 +102,7 @@ def _records(data: bytes, where: str) -> Iterator[tuple[dict[str, bytes] | None,
         if pos + 4 > n:
             raise _Cut
         (hlen,) = struct.unpack_from("<I", data, pos)
-        if hlen > _MAX_HEADER:
+        if hlen > MAX_RECORD_HEADER:
             raise BagDamagedError(f"{where}: absurd record header length {hlen}")
         if pos + 4 + hlen + 4 > n:
             raise _Cut
@@ -168,15 +162,11 @@ def _definition_ok(info: dict[str, bytes]) -> bool:
         return False
 
 
-def _op(hdr: dict[str, bytes] | None) -> int:
-    """A record's op code; 0xff (no such record type) when missing or empty."""
-    op = (hdr or {}).get("op", b"")
-    return op[0] if op else 0xFF
-
-
-def _time(value: bytes) -> int:
-    sec, nsec = struct.unpack("<II", value)
-    return int(sec) * 1_000_000_000 + int(nsec)
+def _conn_id(hdr: dict[str, bytes]) -> int:
+    cid = field_uint(hdr, "conn", 4)
+    if cid is None:
+        raise KeyError("conn")
+    return cid
 
 
 def salvage_bag(
@@ -221,7 +211,7 @@ def salvage_bag(
     ok = False
 
     def on_connection(hdr: dict[str, bytes], data: bytes) -> None:
-        cid = struct.unpack("<I", hdr["conn"])[0]
+        cid = _conn_id(hdr)
         if cid in conns:
             return
         info = _fields(data, str(src))
@@ -231,7 +221,7 @@ def salvage_bag(
         conns[cid] = info
 
     def on_message(hdr: dict[str, bytes], data: bytes) -> None:
-        cid = struct.unpack("<I", hdr["conn"])[0]
+        cid = _conn_id(hdr)
         info = conns.get(cid)
         if info is None:
             report.lost_messages += 1
@@ -258,28 +248,31 @@ def salvage_bag(
                 )
                 by_key[key] = conn
             out_conns[cid] = conn
-        writer.write(conn, _time(hdr["time"]), data)  # type: ignore[arg-type]
+        stamp = field_time(hdr, "time")
+        if stamp is None:
+            raise KeyError("time")
+        writer.write(conn, stamp, data)  # type: ignore[arg-type]
         topic = info["topic"].decode()
         report.recovered[topic] = report.recovered.get(topic, 0) + 1
 
     def dispatch(hdr: dict[str, bytes] | None, data: bytes) -> None:
-        op = _op(hdr)
+        op = record_op(hdr)
         try:
             if hdr is None:
                 raise KeyError("op")
-            if op == _OP_CONN:
+            if op is Op.CONNECTION:
                 on_connection(hdr, data)
-            elif op == _OP_MSG:
+            elif op is Op.MSG_DATA:
                 on_message(hdr, data)
         except (*_RECORD_ERRORS, WriterError):
-            if op != _OP_CONN:
+            if op is not Op.CONNECTION:
                 report.lost_messages += 1  # a lost connection shows as orphaned messages
 
     try:
         with src.open("rb") as f:
-            if f.read(len(_MAGIC)) != _MAGIC:
+            if f.read(len(MAGIC)) != MAGIC:
                 raise SourceError(f"{src}: not a ROS1 bag (format 2.0 magic missing)")
-            pos = len(_MAGIC)
+            pos = len(MAGIC)
             while True:
                 if progress is not None:
                     progress(pos)
@@ -290,16 +283,16 @@ def salvage_bag(
                     if len(raw) < 4:
                         raise _Cut
                     (hlen,) = struct.unpack("<I", raw)
-                    if hlen > _MAX_HEADER:
+                    if hlen > MAX_RECORD_HEADER:
                         break  # garbage: everything from here is counted as lost
                     hdr = _fields(_read_exact(f, hlen, report.size), str(src))
                     (dlen,) = struct.unpack("<I", _read_exact(f, 4, report.size))
-                    op = _op(hdr)
-                    if op == _OP_BAGHDR:
+                    op = record_op(hdr)
+                    if op is Op.BAG_HEADER:
                         index_pos = hdr.get("index_pos", b"")
                         report.was_indexed = len(index_pos) == 8 and any(index_pos)
                         _read_exact(f, dlen, report.size)
-                    elif op == _OP_CHUNK:
+                    elif op is Op.CHUNK:
                         data = f.read(min(dlen, _MAX_DATA, report.size - f.tell()))
                         cut = len(data) < dlen
                         kind = hdr.get("compression", b"none").decode("latin-1")
