@@ -21,8 +21,9 @@ not import timm; building a DMF model does.
 
 from __future__ import annotations
 
+from ._builder import create_model
 from ._inputs import IMAGENET_MEAN, IMAGENET_STD, INPUTS, InputSpec
-from ._registry import ModelSpec, create_model, get_model_spec, list_models
+from ._registry import ModelSpec, get_model_spec, list_models
 from .dcm import DynamicFusionNet
 from .export import export_onnx
 from .hub import (

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from tomd_datasets.errors import ModelError
+from .errors import ModelError
 
 __all__ = [
     "IMAGENET_MEAN",

@@ -1,8 +1,9 @@
 """The model registry: named configurations, each declaring its inputs.
 
 Model files register entry points with :func:`register_model`; the public face
-is :func:`list_models`, :func:`get_model_spec` and :func:`create_model`
-(re-exported by ``model_zoo``). Architectures (model classes) register with
+is :func:`list_models`, :func:`get_model_spec` and ``create_model`` (in
+``_builder``, above both this module and ``hub``; all re-exported by
+``model_zoo``). Architectures (model classes) register with
 :func:`register_architecture` so that a saved ``config.json`` can name its
 class and ``model_zoo.from_pretrained`` can dispatch on it.
 """
@@ -15,14 +16,11 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, TypeVar
 
-from tomd_datasets.errors import ModelError
-
 from ._inputs import INPUTS
+from .errors import ModelError
 
 if TYPE_CHECKING:
     from torch import nn
-
-    from .hub import HubModel
 
 __all__ = [
     "ModelSpec",
@@ -63,7 +61,6 @@ class ModelSpec:
         paper: metrics the paper reports for this configuration (accuracy,
             IoU, F1 in per cent, FPS), keyed by illumination split
             (``"low"``, ``"medium"``, ``"high"``, ``"overall"``).
-        hub_id: a Hub repository with trained weights, when one is published.
     """
 
     name: str
@@ -76,7 +73,6 @@ class ModelSpec:
     kwargs: Mapping[str, Any] = field(default_factory=lambda: _EMPTY)
     tiny_kwargs: Mapping[str, Any] = field(default_factory=lambda: _EMPTY)
     paper: PaperMetrics = field(default_factory=lambda: _EMPTY)
-    hub_id: str | None = None
 
     def __post_init__(self) -> None:
         unknown = [k for k in self.inputs if k not in INPUTS]
@@ -167,62 +163,3 @@ def get_entrypoint(name: str) -> EntryPoint:
     """
     get_model_spec(name)
     return _model_entrypoints[name]
-
-
-def create_model(
-    name: str,
-    *,
-    pretrained: str | None = None,
-    revision: str | None = None,
-    cache_dir: str | None = None,
-    local_files_only: bool = False,
-    token: str | bool | None = None,
-    **kwargs: Any,
-) -> HubModel:
-    """Build the registered model ``name``, optionally with trained weights.
-
-    Args:
-        name: a name from :func:`list_models`.
-        pretrained: a local directory or a Hub repo id (``"ORG/NAME"``) holding
-            ``config.json`` + ``model.safetensors`` written by
-            ``save_pretrained``/``push_to_hub``. Its recorded configuration is
-            the base, ``kwargs`` override it; weights load strictly (every
-            tensor present, every shape equal) and only from safetensors.
-        revision: Hub branch, tag or commit (Hub ids only).
-        cache_dir: Hub cache directory (default: huggingface_hub's).
-        local_files_only: never touch the network; use the Hub cache only.
-        token: Hub token, as in huggingface_hub.
-        **kwargs: overrides of the model class's keyword arguments, e.g.
-            ``backbone="resnet18"`` or the spec's ``tiny_kwargs``;
-            ``backbone_pretrained=True`` fetches ImageNet weights through timm
-            (network) and is never needed when ``pretrained`` is given.
-
-    Returns:
-        The model, in train mode without ``pretrained`` and in eval mode with it
-        (as huggingface_hub's ``from_pretrained`` does).
-
-    Raises:
-        ModelError: unknown name, bad arguments, or weights that cannot be
-            found, read or matched to the model (see ``model_zoo.hub``).
-    """
-    from .hub import HubModel, load_pretrained
-
-    spec = get_model_spec(name)
-    if pretrained is None:
-        try:
-            model = get_entrypoint(name)(**kwargs)
-        except TypeError as err:
-            raise ModelError(f"bad arguments for model {name!r}: {err}") from err
-        if not isinstance(model, HubModel):
-            raise ModelError(f"entry point of {name!r} did not return a HubModel")
-        return model
-
-    return load_pretrained(
-        str(pretrained),
-        expected_model=spec.name,
-        overrides=kwargs,
-        revision=revision,
-        cache_dir=cache_dir,
-        local_files_only=local_files_only,
-        token=token,
-    )

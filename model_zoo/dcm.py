@@ -48,11 +48,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from tomd_datasets.errors import ModelError
-
 from ._inputs import INPUTS
 from ._layers import ConvBNReLU, InputBatchNorm, split_batchnorms
 from ._registry import ModelSpec, register_architecture, register_model
+from .errors import ModelError
 from .hub import HubModel
 
 __all__ = [

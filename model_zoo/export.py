@@ -22,8 +22,7 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from tomd_datasets.errors import ModelError
-
+from .errors import ModelError
 from .hub import HubModel
 
 __all__ = ["PositionalInputs", "export_onnx"]

@@ -40,10 +40,9 @@ from huggingface_hub.errors import (
 )
 from torch import Tensor, nn
 
-from tomd_datasets.errors import ModelError
-
 from ._inputs import INPUTS, normalize_input, validate_inputs
 from ._registry import get_architecture, get_model_spec
+from .errors import ModelError
 
 __all__ = [
     "CONFIG_NAME",

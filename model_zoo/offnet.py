@@ -40,10 +40,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from tomd_datasets.errors import ModelError
-
 from ._layers import ConvBNReLU, DropPath
 from ._registry import ModelSpec, register_architecture, register_model
+from .errors import ModelError
 from .hub import HubModel
 
 __all__ = [

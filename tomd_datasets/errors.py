@@ -15,10 +15,10 @@ __all__ = [
     "ConfigError",
     "DatasetError",
     "DecodeError",
+    "DependencyError",
     "FrameError",
     "GeometryError",
     "LabelError",
-    "ModelError",
     "SourceError",
     "SourceNotFoundError",
     "StreamError",
@@ -27,7 +27,11 @@ __all__ = [
 
 
 class TomdError(Exception):
-    """Root of every error raised on purpose by tomd_datasets and model_zoo."""
+    """Root of every error raised on purpose by tomd_datasets and model_zoo.
+
+    The model zoo's errors (``model_zoo.errors.ModelError`` and below) derive
+    from it too; this package, below the zoo, never names them.
+    """
 
 
 class ConfigError(TomdError, ValueError):
@@ -54,6 +58,10 @@ class DecodeError(SourceError, ValueError):
     """One message or file could not be decoded (bad image, bad CSV, bad array)."""
 
 
+class DependencyError(TomdError, RuntimeError):
+    """An installed dependency is not a release this package supports (say which to install)."""
+
+
 class CalibrationError(TomdError, ValueError):
     """A calibration file is unreadable or physically inconsistent."""
 
@@ -76,7 +84,3 @@ class AnnotationError(LabelError):
 
 class DatasetError(TomdError):
     """Writing, reading or validating a converted dataset failed."""
-
-
-class ModelError(TomdError):
-    """A model cannot be built, saved or loaded as asked."""

@@ -1,12 +1,12 @@
 """Errors of the benchmark stage (training, evaluation, leaderboard).
 
-All are :class:`~tomd_datasets.errors.ModelError` subclasses, so the CLI prints
+All are :class:`~model_zoo.errors.ModelError` subclasses, so the CLI prints
 them as one line and exits with status 2.
 """
 
 from __future__ import annotations
 
-from tomd_datasets.errors import ModelError
+from model_zoo.errors import ModelError
 
 __all__ = [
     "BenchmarkError",

@@ -12,7 +12,7 @@ from timm.models import adapt_input_conv
 import model_zoo
 from model_zoo import dcm
 from model_zoo.dcm import DynamicConvModule, adaptive_avg_pool_matmul, dynamic_depthwise_conv
-from tomd_datasets.errors import ModelError
+from model_zoo.errors import ModelError
 
 
 def naive_dynamic_conv(x: np.ndarray, filters: np.ndarray) -> np.ndarray:

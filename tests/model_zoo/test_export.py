@@ -10,8 +10,8 @@ import onnxruntime as ort
 import pytest
 import torch
 
+from model_zoo.errors import ModelError
 from model_zoo.export import export_onnx
-from tomd_datasets.errors import ModelError
 
 
 @pytest.mark.parametrize(

@@ -12,7 +12,7 @@ from safetensors.torch import load_file, save_file
 
 import model_zoo
 from model_zoo import DynamicFusionNet, OFFNet, PretrainedError, PretrainedNotFoundError
-from tomd_datasets.errors import ModelError
+from model_zoo.errors import ModelError
 
 NAME = "dmf_mixed_rgb_rgdd"
 

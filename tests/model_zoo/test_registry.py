@@ -11,7 +11,7 @@ import torch
 
 import model_zoo
 from model_zoo._inputs import IMAGENET_MEAN, IMAGENET_STD, normalize_input, validate_inputs
-from tomd_datasets.errors import ModelError
+from model_zoo.errors import ModelError
 
 # Table IV of the paper, row by row: (name, fusion, Input 1, Input 2).
 TABLE_IV = [

@@ -9,7 +9,7 @@ import torch
 
 from model_zoo.benchmark import Confusion, confusion, logits_to_classes
 from model_zoo.benchmark.metrics import IGNORE_INDEX, METRIC_VERSION, pooled
-from tomd_datasets.errors import ModelError
+from model_zoo.errors import ModelError
 
 
 def _t(rows):

@@ -103,7 +103,7 @@ def test_bad_settings(tiny_repo, tmp_path):
         _cfg(tiny_repo, tmp_path, batch_size=0).validated()
     with pytest.raises(TrainingError, match="fewer than the batch size"):
         train(_cfg(tiny_repo, tmp_path / "b", limit=3, batch_size=4))
-    from tomd_datasets.errors import ModelError
+    from model_zoo.errors import ModelError
 
     with pytest.raises(ModelError, match="unknown model"):
         _cfg(tiny_repo, tmp_path, model="nope").validated()
