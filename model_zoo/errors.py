@@ -6,10 +6,22 @@ A :class:`ModelError` is a :class:`~tomd_datasets.errors.TomdError`, so the
 
 from __future__ import annotations
 
-from tomd_datasets.errors import TomdError
+import importlib.util
 
-__all__ = ["ModelError"]
+from tomd_datasets.errors import ConfigError, TomdError
+
+__all__ = ["ModelError", "require_models_extra"]
 
 
 class ModelError(TomdError):
     """A model cannot be built, saved or loaded as asked."""
+
+
+def require_models_extra(what: str) -> None:
+    """Refuse ``what`` (a verb) where torch is not installed, naming the install command.
+
+    Raises:
+        ConfigError: torch cannot be imported.
+    """
+    if importlib.util.find_spec("torch") is None:
+        raise ConfigError(f"{what} needs torch: pip install 'tomd-datasets[models]'")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import os
 import tempfile
 from pathlib import Path
@@ -31,11 +32,6 @@ def atomic_write_text(path: str | Path, text: str) -> None:
 
 
 def sha256_file(path: str | Path) -> str:
-    """Hex SHA-256 of a file, read in 1 MiB blocks (memory stays flat for any size)."""
-    import hashlib
-
-    h = hashlib.sha256()
+    """Hex SHA-256 of a file, streamed (memory stays flat for any size)."""
     with Path(path).open("rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+        return hashlib.file_digest(f, "sha256").hexdigest()

@@ -39,6 +39,7 @@ import numpy.typing as npt
 from tomd_datasets.errors import ConfigError, DecodeError, FrameError, StreamError
 from tomd_datasets.sources.base import Source
 from tomd_datasets.sources.records import GnssFix, ImuReading, PointCloud, Sample, Stream, Twist
+from tomd_datasets.sources.released import parse_timestamp
 
 __all__ = [
     "AnnotationMatch",
@@ -605,8 +606,6 @@ def match_annotations(
         files: annotation file paths.
         frames: (LiDAR timestamp, left-image timestamp) per frame, in ns.
     """
-    from tomd_datasets.sources.released import parse_timestamp
-
     out = AnnotationMatch()
     if not frames:
         out.unmatched = sorted(files)

@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
+import yaml
 
 from tomd_datasets.errors import CalibrationError
 
@@ -367,8 +368,6 @@ def load_calibration(path: str | Path) -> Calibration:
     except UnicodeDecodeError as err:
         raise CalibrationError(f"{p}: calibration is not UTF-8 text") from err
     if p.suffix.lower() in {".yaml", ".yml"}:
-        import yaml
-
         try:
             # aliases let a few bytes of YAML expand exponentially when re-serialised
             # ("billion laughs"); a calibration never needs them

@@ -1,23 +1,40 @@
-"""The benchmark verbs of ``tomd``: ``train``, ``evaluate``, ``leaderboard``.
+"""The ``tomd`` command: the model verbs (``train``, ``evaluate``, ``leaderboard``),
+the ``demo``, and the data verbs of :mod:`tomd_datasets.cli` put together.
 
-:func:`add_parsers` registers them on the main parser's subcommands; each verb's
-``func`` returns the exit status and raises ``TomdError`` subclasses for bad input
-(the main CLI prints them as one line and exits with 2).
+:func:`main` is the ``tomd`` console script. It sits on top of both packages:
+the data verbs are defined in ``tomd_datasets`` (which never imports the zoo),
+the model verbs here. Each verb's ``func`` returns the exit status and raises
+``TomdError`` subclasses for bad input (printed as one line, exit 2). Building
+the parser imports no torch: ``tomd --help`` and the data verbs stay light, and
+each model verb imports what it needs when it runs.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["add_parsers", "format_result"]
+from model_zoo.benchmark import demo
+from model_zoo.errors import require_models_extra
+from tomd_datasets import cli as data_cli
+from tomd_datasets.cliargs import size
+from tomd_datasets.errors import ConfigError
+
+__all__ = ["add_parsers", "build_parser", "main"]
+
+_DESCRIPTION = """\
+Read, convert and benchmark TOMD, the Trail-based Off-road Multimodal Dataset
+(ROS1 bags, ROS2/MCAP and the public release's extracted folders).
+
+New here? `tomd demo` makes a small synthetic TOMD and runs the pipeline on it.
+"""
 
 
 def _size_arg(text: str) -> tuple[int, int]:
-    from tomd_datasets import cli as main_cli
-
-    return main_cli._size(text, "--size")
+    return size(text, "--size")
 
 
 def _gain_arg(text: str) -> tuple[float, float]:
@@ -77,7 +94,10 @@ def _train_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from .train import TrainConfig, train
+    require_models_extra("tomd train")
+    from model_zoo.benchmark.train import TrainConfig, train  # heavy: torch
+
+    _quiet_datasets(args.quiet)
 
     cfg = TrainConfig(
         model=args.model,
@@ -149,33 +169,19 @@ def _evaluate_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     p.set_defaults(func=_cmd_evaluate)
 
 
-def format_result(result: dict[str, Any]) -> str:
-    """A few lines: per level frames, accuracy, precision, recall, IoU, F1 (per cent)."""
-    sub = result.get("submission", {})
-    lines = [
-        f"{sub.get('name')} on {result['dataset']['config']}/{result['dataset']['split']} "
-        f"({result['dataset']['frames']} frames, metric {result['metric']['version']})",
-        f"  {'level':8} {'frames':>6} {'acc':>7} {'prec':>7} {'recall':>7} {'IoU':>7} {'F1':>7}",
-    ]
-    entries = [*result["by_illumination"].items(), ("overall", result["overall"])]
-    for name, e in entries:
-        vals = [
-            "      -" if e.get(m) is None else f"{100 * e[m]:7.2f}"
-            for m in ("accuracy", "precision", "recall", "iou", "f1")
-        ]
-        lines.append(f"  {name:8} {e['frames']:6d} " + " ".join(vals))
-    speed = result.get("speed")
-    if speed:
-        lines.append(
-            f"  {speed['fps']:.1f} frames/s on {speed['device']} (batch {speed['batch_size']})"
-        )
-    return "\n".join(lines)
-
-
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from tomd_datasets.errors import ConfigError
+    require_models_extra("tomd evaluate")
+    # heavy: torch
+    import model_zoo
+    from model_zoo.benchmark.evaluate import (
+        evaluate_model,
+        evaluate_predictions,
+        format_result,
+        load_model,
+        write_result,
+    )
 
-    from .evaluate import evaluate_model, evaluate_predictions, load_model, write_result
+    _quiet_datasets(args.quiet)
 
     if args.predictions is not None and (args.model or args.weights):
         raise ConfigError("give --predictions, or --model/--weights, not both")
@@ -193,8 +199,6 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             raise ConfigError("nothing to score: give --model, --weights or --predictions")
         kwargs: dict[str, Any] = {}
         if args.tiny and args.model and not args.weights:
-            import model_zoo
-
             kwargs = dict(model_zoo.get_model_spec(args.model).tiny_kwargs)
         model = load_model(args.model, args.weights, **kwargs)
         result = evaluate_model(
@@ -242,8 +246,10 @@ def _leaderboard_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]
 
 
 def _cmd_leaderboard(args: argparse.Namespace) -> int:
-    from .evaluate import dataset_identity
-    from .leaderboard import Leaderboard, load_results
+    require_models_extra("tomd leaderboard")
+    # heavy: torch (the result identity comes from the evaluation module)
+    from model_zoo.benchmark.evaluate import dataset_identity
+    from model_zoo.benchmark.leaderboard import Leaderboard, load_results
 
     reference = None if args.data is None else dataset_identity(args.data, args.config, args.split)
     board = Leaderboard(load_results(args.results, split=args.split, dataset=reference))
@@ -254,8 +260,35 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
     return 0
 
 
+def _quiet_datasets(quiet: bool) -> None:
+    """``--quiet``: no ``datasets`` progress bars ("Generating train split") either."""
+    if quiet:
+        import datasets  # heavy: datasets (seconds); only when the verb runs
+
+        datasets.disable_progress_bars()
+
+
 def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register ``train``, ``evaluate`` and ``leaderboard``."""
     _train_parser(sub)
     _evaluate_parser(sub)
     _leaderboard_parser(sub)
+
+
+def _all_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    demo.add_parser(sub)
+    data_cli.add_parsers(sub, extra=[add_parsers])
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``tomd`` parser: every verb of both packages."""
+    return data_cli.build_parser([_all_parsers], _DESCRIPTION)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``tomd``; returns the exit status (0 ok, 2 bad input, 130 interrupted)."""
+    return data_cli.run(build_parser(), argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -60,6 +60,7 @@ __all__ = [
     "dataset_identity",
     "evaluate_model",
     "evaluate_predictions",
+    "format_result",
     "load_model",
     "read_result",
     "write_result",
@@ -590,3 +591,26 @@ def evaluate_predictions(
         "path": str(root),
     }
     return _build_result(identity, submission, per_frame, resolution, None)
+
+
+def format_result(result: dict[str, Any]) -> str:
+    """A few lines: per level frames, accuracy, precision, recall, IoU, F1 (per cent)."""
+    sub = result.get("submission", {})
+    lines = [
+        f"{sub.get('name')} on {result['dataset']['config']}/{result['dataset']['split']} "
+        f"({result['dataset']['frames']} frames, metric {result['metric']['version']})",
+        f"  {'level':8} {'frames':>6} {'acc':>7} {'prec':>7} {'recall':>7} {'IoU':>7} {'F1':>7}",
+    ]
+    entries = [*result["by_illumination"].items(), ("overall", result["overall"])]
+    for name, e in entries:
+        vals = [
+            "      -" if e.get(m) is None else f"{100 * e[m]:7.2f}"
+            for m in ("accuracy", "precision", "recall", "iou", "f1")
+        ]
+        lines.append(f"  {name:8} {e['frames']:6d} " + " ".join(vals))
+    speed = result.get("speed")
+    if speed:
+        lines.append(
+            f"  {speed['fps']:.1f} frames/s on {speed['device']} (batch {speed['batch_size']})"
+        )
+    return "\n".join(lines)

@@ -13,16 +13,16 @@ def bag(tmp_path):
     return write_bag(tmp_path / "seq.bag", make_events(5))
 
 
-def test_help_lists_every_verb(capsys):
+def test_help_lists_every_data_verb(capsys):
     with pytest.raises(SystemExit) as info:
         main(["--help"])
     assert info.value.code == 0
     out = capsys.readouterr().out
-    for verb in ("demo", "synth", "inspect", "salvage"):
-        assert verb in out
+    verbs = [ln.split()[0] for ln in out.splitlines() if ln[:4] == "    " and ln[4:5] != " "]
+    assert verbs == ["synth", "inspect", "convert", "validate", "push", "salvage"]
 
 
-@pytest.mark.parametrize("verb", ["demo", "synth", "inspect", "salvage"])
+@pytest.mark.parametrize("verb", ["synth", "inspect", "convert", "validate", "push", "salvage"])
 def test_verb_help(verb, capsys):
     with pytest.raises(SystemExit) as info:
         main([verb, "--help"])

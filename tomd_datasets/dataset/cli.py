@@ -10,7 +10,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from tomd_datasets.cliargs import add_topic_args, topic_map
 from tomd_datasets.dataset import schema
+from tomd_datasets.dataset._errors import ValidationFailedError
 from tomd_datasets.errors import ConfigError
 
 __all__ = ["add_parsers"]
@@ -37,8 +39,6 @@ def _configs(text: str) -> tuple[str, ...]:
 
 
 def _convert_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    from tomd_datasets import cli as main_cli
-
     p = sub.add_parser(
         "convert",
         help="convert bags / released folders into a Hub-ready dataset (Parquet + card)",
@@ -80,7 +80,7 @@ def _convert_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="rescale K to the images' size when the calibration is for another size "
         "(default: a size mismatch is an error)",
     )
-    main_cli._add_topic_args(p)
+    add_topic_args(p)
     p.add_argument(
         "--configs",
         type=_configs,
@@ -129,12 +129,11 @@ def _convert_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def _cmd_convert(args: argparse.Namespace) -> int:
-    from tomd_datasets import cli as main_cli
-    from tomd_datasets.dataset.export import ConvertOptions, convert
+    from tomd_datasets.dataset.export import ConvertOptions, convert  # heavy: pyarrow, datasets
 
     if args.num_proc < 1:
         raise ConfigError("--num-proc must be at least 1")
-    tm = main_cli._topic_map(args) if (args.topics or args.topic) else None
+    tm = topic_map(args) if (args.topics or args.topic) else None
     opts = ConvertOptions(
         configs=args.configs or schema.CONFIGS,
         explicit_configs=args.configs is not None,
@@ -146,7 +145,7 @@ def _cmd_convert(args: argparse.Namespace) -> int:
         annotations=args.annotations,
         calibration=args.calib,
         scale_calibration=args.scale_calib,
-        topic_map=tm,  # type: ignore[arg-type]
+        topic_map=tm,
         empty_splits=args.empty_splits,
         overwrite=args.overwrite,
         keep_work=args.keep_work,
@@ -174,8 +173,7 @@ def _validate_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
-    from tomd_datasets.dataset._errors import ValidationFailedError
-    from tomd_datasets.dataset.validate import validate_repository
+    from tomd_datasets.dataset.validate import validate_repository  # heavy: pyarrow, datasets
 
     rep = validate_repository(args.dir, decode=not args.no_decode, progress=not args.quiet)
     if rep.ok:
@@ -206,7 +204,7 @@ def _push_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
 
 
 def _cmd_push(args: argparse.Namespace) -> int:
-    from tomd_datasets.dataset.hub import check_repo_id, push
+    from tomd_datasets.dataset.hub import check_repo_id, push  # heavy: huggingface_hub
 
     check_repo_id(args.repo)
     oid = push(

@@ -8,69 +8,22 @@ matches one conversion. ``HF_ENDPOINT`` / ``HF_TOKEN`` are honoured as usual.
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
+from huggingface_hub import HfApi, snapshot_download
+from huggingface_hub.errors import HfHubHTTPError
+from huggingface_hub.errors import RepositoryNotFoundError as HubMissing
+
 from tomd_datasets.dataset import schema
-from tomd_datasets.dataset._errors import RepoIdError, RepositoryNotFoundError
+from tomd_datasets.dataset._errors import RepositoryNotFoundError
+from tomd_datasets.dataset._repoid import check_repo_id, check_revision
+from tomd_datasets.dataset.loading import check_format_version, read_info
 from tomd_datasets.errors import DatasetError
 
-__all__ = ["REPO_ID", "REVISION", "check_repo_id", "check_revision", "download", "push"]
-
-#: ``ORG/NAME`` as the Hub accepts it: letters, digits, ``-``, ``_``, ``.``;
-#: no leading/trailing ``-``/``.``, no ``--`` or ``..``; at most 96 characters.
-REPO_ID = re.compile(
-    r"^(?!.*(?:--|\.\.))[A-Za-z0-9](?:[\w.-]*[A-Za-z0-9])?/[A-Za-z0-9_](?:[\w.-]*[\w])?$",
-    re.ASCII,  # the Hub takes ASCII only: without this, \w accepts "²" or "é"
-)
-
-
-#: A branch, tag (git ref name rules, ``refs/pr/N`` included) or a commit id: letters,
-#: digits, ``.``, ``_``, ``-`` and ``/`` between components; no component starts
-#: with ``.`` or ``-``; no ``..``; at most 255 characters.
-REVISION = re.compile(r"^(?!.*\.\.)(?!.*\.lock(?:/|$))[\w][\w.-]*(?:/[\w][\w.-]*)*$", re.ASCII)
-
-
-def check_revision(revision: str | None) -> str | None:
-    """Return ``revision`` (``None`` = the default branch) if it is a plausible Hub revision.
-
-    It is sent in URLs and, on download, becomes part of a cache path, so
-    anything that is not a git ref name or commit id (``..``, a leading ``/``,
-    whitespace, control characters) is refused before any request.
-
-    Raises:
-        RepoIdError: naming the revision and the rule.
-    """
-    if revision is None:
-        return None
-    if not isinstance(revision, str) or len(revision) > 255 or not REVISION.fullmatch(revision):
-        raise RepoIdError(
-            f"revision {revision!r} is not a branch, tag or commit id: use letters, digits, "
-            "'.', '_', '-' and '/' between names, no '..', at most 255 characters"
-        )
-    return revision
-
-
-def check_repo_id(repo_id: str) -> str:
-    """Return ``repo_id`` if it is ``ORG/NAME``.
-
-    Raises:
-        RepoIdError: naming what is wrong with it.
-    """
-    if repo_id.count("/") != 1:
-        raise RepoIdError(
-            f"repository id {repo_id!r} must be ORG/NAME (one slash), e.g. my-lab/tomd"
-        )
-    if len(repo_id) > 96 or not REPO_ID.fullmatch(repo_id):
-        raise RepoIdError(
-            f"repository id {repo_id!r} is not a valid ORG/NAME: use letters, digits, '-', '_' "
-            "and '.', starting and ending with a letter or digit, at most 96 characters"
-        )
-    return repo_id
+__all__ = ["check_repo_id", "check_revision", "download", "push"]
 
 
 def _check_local(folder: Path) -> None:
-    from tomd_datasets.dataset.loading import check_format_version, read_info
 
     if not folder.is_dir():
         raise RepositoryNotFoundError(f"{folder}: no such folder")
@@ -106,8 +59,6 @@ def push(
         FormatVersionError: ``folder`` is in a format this release cannot read.
         DatasetError: the Hub refused the upload (the Hub's message included).
     """
-    from huggingface_hub import HfApi
-    from huggingface_hub.errors import HfHubHTTPError
 
     check_repo_id(repo_id)
     check_revision(revision)
@@ -145,8 +96,6 @@ def download(
         RepoIdError: ``repo_id`` is not ``ORG/NAME``, or ``revision`` is not a revision.
         RepositoryNotFoundError: the Hub has no such dataset.
     """
-    from huggingface_hub import snapshot_download
-    from huggingface_hub.errors import RepositoryNotFoundError as HubMissing
 
     check_repo_id(repo_id)
     check_revision(revision)

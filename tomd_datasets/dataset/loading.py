@@ -36,10 +36,17 @@ from typing import TYPE_CHECKING, Any
 import cv2
 import numpy as np
 import numpy.typing as npt
+from huggingface_hub import hf_hub_download
+from huggingface_hub.errors import EntryNotFoundError
+from huggingface_hub.errors import RepositoryNotFoundError as HubMissing
 
+from tomd_datasets import __version__
 from tomd_datasets.dataset import schema
 from tomd_datasets.dataset._errors import FormatVersionError, RepositoryNotFoundError
+from tomd_datasets.dataset._repoid import check_repo_id, check_revision
 from tomd_datasets.errors import ConfigError, DatasetError
+from tomd_datasets.geometry.chroma import rgd_stack
+from tomd_datasets.rig import parse_calibration, scale_intrinsics
 
 if TYPE_CHECKING:
     import datasets
@@ -71,8 +78,6 @@ def check_format_version(info: dict[str, Any], where: str) -> None:
     The message names the release to install: the repository's own
     ``requires`` when it is newer, the release that wrote it when older.
     """
-    from tomd_datasets import __version__
-
     raw = info.get("format_version")
     try:
         major, _minor = schema.parse_version(str(raw))
@@ -115,14 +120,8 @@ def read_info(path: str | Path, *, revision: str | None = None) -> dict[str, Any
         return dict(json.loads(f.read_text(encoding="utf-8")))
     if str(path).count("/") != 1:
         raise RepositoryNotFoundError(f"{path}: no such folder (and not a Hub id ORG/NAME)")
-    from tomd_datasets.dataset.hub import check_repo_id, check_revision
-
     check_repo_id(str(path))
     check_revision(revision)
-    from huggingface_hub import hf_hub_download
-    from huggingface_hub.errors import EntryNotFoundError
-    from huggingface_hub.errors import RepositoryNotFoundError as HubMissing
-
     try:
         local = hf_hub_download(str(path), schema.INFO_FILE, repo_type="dataset", revision=revision)
     except (EntryNotFoundError, HubMissing) as err:
@@ -215,10 +214,7 @@ class Decoder:
 
     def decode_example(self, row: dict[str, Any]) -> dict[str, Any]:
         """One stored row → a dict of tensors (and the key columns)."""
-        import torch
-
-        from tomd_datasets.geometry.chroma import rgd_stack
-        from tomd_datasets.rig import parse_calibration, scale_intrinsics
+        import torch  # heavy: torch, needed by training only (validate decodes without it)
 
         key = f"{row.get(schema.SEQUENCE)}/{row.get(schema.TIMESTAMP)}"
         rgb = decode_image(row[schema.LEFT], f"{key} left")
@@ -288,7 +284,7 @@ class Decoder:
 
 def _raw_images(ds: Any) -> Any:
     """Image columns as stored bytes: decoding happens in the Decoder (exact uint16 depth)."""
-    import datasets as hfds
+    import datasets as hfds  # heavy: datasets (seconds), not for validate's decode helpers
 
     feats = ds.features
     if feats is None:
@@ -338,9 +334,7 @@ def load(
         RepoIdError: ``revision`` (or a Hub id ``path``) is malformed.
         FormatVersionError: the repository's format is not readable by this release.
     """
-    import datasets as hfds
-
-    from tomd_datasets.dataset.hub import check_revision
+    import datasets as hfds  # heavy: datasets (seconds), not for validate's decode helpers
 
     check_revision(revision)
     if check_version:

@@ -251,7 +251,7 @@ def features(config: str) -> datasets.Features:
     Raises:
         ValueError: ``config`` is not one of :data:`CONFIGS`.
     """
-    import datasets as ds
+    import datasets as ds  # heavy: datasets (seconds); the schema constants need none of it
 
     if config not in CONFIGS:
         raise ValueError(f"unknown config {config!r}; configs are {', '.join(CONFIGS)}")

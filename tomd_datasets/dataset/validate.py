@@ -26,11 +26,25 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cv2
+import datasets
 import numpy as np
+import pyarrow.parquet as pq
+import yaml
+from tqdm import tqdm
 
+from tomd_datasets._io import sha256_file
 from tomd_datasets.dataset import schema
+from tomd_datasets.dataset._card import card_yaml
 from tomd_datasets.dataset._errors import FormatVersionError, RepositoryNotFoundError
+from tomd_datasets.dataset.loading import (
+    check_format_version,
+    decode_depth,
+    decode_image,
+    decode_mask_png,
+)
 from tomd_datasets.errors import DatasetError
+from tomd_datasets.labels import illumination_index
 
 __all__ = ["SENSOR_MAX_RANGE_M", "Problem", "ValidationReport", "validate_repository"]
 
@@ -76,7 +90,6 @@ class ValidationReport:
 
 
 def _card_yaml(path: Path) -> dict[str, Any]:
-    import yaml
 
     text = path.read_text(encoding="utf-8")
     if not text.startswith("---"):
@@ -91,7 +104,6 @@ def _card_yaml(path: Path) -> dict[str, Any]:
 
 
 def _check_card(root: Path, info: dict[str, Any], rep: ValidationReport) -> None:
-    from tomd_datasets.dataset._card import card_yaml
 
     card = root / schema.CARD_FILE
     if not card.is_file():
@@ -139,7 +151,6 @@ def _check_accounting(info: dict[str, Any], rep: ValidationReport) -> None:
 
 
 def _sha256(path: Path) -> str:
-    from tomd_datasets._io import sha256_file
 
     return sha256_file(path)
 
@@ -155,8 +166,6 @@ def _check_rows(
     tick: Callable[[int], None],
     decode: bool,
 ) -> None:
-    from tomd_datasets.dataset.loading import decode_depth, decode_image, decode_mask_png
-    from tomd_datasets.labels import illumination_index
 
     level = next((k for k, v in schema.TEST_GROUPS.items() if v == group), None)
     want_illum = schema.ILLUMINATION_NAMES.index(level) if level else None
@@ -198,8 +207,6 @@ def _check_rows(
                         rep.add(rel, f"{where}: {col} reaches {d.max():.2f} m, beyond {top:g} m")
                 raw_mask = row[schema.MASK]
                 if raw_mask is not None:
-                    import cv2
-
                     m = cv2.imdecode(
                         np.frombuffer(raw_mask["bytes"], np.uint8), cv2.IMREAD_UNCHANGED
                     )
@@ -235,10 +242,6 @@ def validate_repository(
     Raises:
         RepositoryNotFoundError: ``path`` is not a folder.
     """
-    import pyarrow.parquet as pq
-    from tqdm import tqdm
-
-    from tomd_datasets.dataset.loading import check_format_version
 
     root = Path(path)
     if not root.is_dir():
@@ -348,7 +351,6 @@ def _contained(root: Path, rel: str) -> Path | None:
 
 
 def _check_schema(rel: str, pf: Any, config: str, group: str, rep: ValidationReport) -> None:
-    import datasets
 
     if config not in schema.CONFIGS:
         rep.add(rel, f"unknown config {config!r}")
@@ -387,7 +389,6 @@ def _check_schema(rel: str, pf: Any, config: str, group: str, rep: ValidationRep
 
 def _check_sequence_split(info: dict[str, Any], root: Path, rep: ValidationReport) -> None:
     """annotated_by_sequence: no sequence may be in two of train / validation / test."""
-    import pyarrow.parquet as pq
 
     c = info.get("configs", {}).get(schema.ANNOTATED_BY_SEQUENCE)
     if not c:

@@ -9,6 +9,7 @@ from types import TracebackType
 from typing import Literal, Protocol
 
 from tomd_datasets.errors import SourceError, SourceNotFoundError
+from tomd_datasets.sources._ros1 import is_ros1_bag
 from tomd_datasets.sources.records import Sample, Stream
 from tomd_datasets.sources.topicmap import TopicInfo, TopicMap
 
@@ -122,15 +123,14 @@ def check_unique_names(specs: Sequence[SourceSpec]) -> None:
 
 
 def _classify(p: Path, topic_map: TopicMap | None) -> list[SourceSpec]:
+    # heavy: cv2 and rosbags (the readers), not for code that only needs Stream or TopicMap
     from tomd_datasets.sources.released import is_released_sequence
 
     if p.is_file() and p.suffix.lower() in _BAG_SUFFIXES:
         return [SourceSpec("bag", (p,), p.stem)]
-    if p.is_file() and p.name.endswith(".bag.active"):
-        from tomd_datasets.sources._ros1 import is_ros1_bag
-
-        if is_ros1_bag(p):  # a recording that was never closed: readable after salvage
-            return [SourceSpec("bag", (p,), p.name[: -len(".bag.active")])]
+    if p.is_file() and p.name.endswith(".bag.active") and is_ros1_bag(p):
+        # a recording that was never closed: readable after salvage
+        return [SourceSpec("bag", (p,), p.name[: -len(".bag.active")])]
     if _is_ros2_dir(p):
         return [SourceSpec("bag", (p,), p.name)]
     if is_released_sequence(p, topic_map):
@@ -153,6 +153,7 @@ def open_source(
     Raises:
         SourceNotFoundError: ``spec`` is a path that holds no single recording.
     """
+    # heavy: cv2 and rosbags (the readers), not for code that only needs Stream or TopicMap
     from tomd_datasets.sources.released import ReleasedSource
     from tomd_datasets.sources.rosbag import BagSource
 

@@ -38,6 +38,7 @@ from typing import Any
 import cv2
 import numpy as np
 import numpy.typing as npt
+from numpy.lib import format as npy
 
 from tomd_datasets.errors import DecodeError, SourceNotFoundError, StreamError
 from tomd_datasets.sources.records import (
@@ -379,7 +380,6 @@ def _check_npy_size(path: Path) -> None:
     ``np.load`` allocates what the header declares before it reads: a 100-byte
     file claiming ``(10**12,)`` floats would ask for 4 TB.
     """
-    from numpy.lib import format as npy
 
     try:
         with path.open("rb") as f:

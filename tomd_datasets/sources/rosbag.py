@@ -30,6 +30,7 @@ from types import TracebackType
 from typing import Any
 
 import cv2
+import lz4.frame
 import numpy as np
 import numpy.typing as npt
 from rosbags.highlevel import AnyReader, AnyReaderError
@@ -705,8 +706,6 @@ def decompress_bounded(kind: str, data: bytes, limit: int) -> tuple[bytes, bool,
     Raises:
         RuntimeError (lz4), OSError (bz2): the data does not decompress.
     """
-    import lz4.frame
-
     step = 1 << 20
     d: Any = lz4.frame.LZ4FrameDecompressor() if kind == "lz4" else bz2.BZ2Decompressor()
     parts = [d.decompress(data, max_length=step)]

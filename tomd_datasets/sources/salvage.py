@@ -22,6 +22,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO
 
+from rosbags.rosbag1 import Writer, WriterError
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
 from tomd_datasets.errors import BagDamagedError, ConfigError, SourceError, SourceNotFoundError
 from tomd_datasets.sources._ros1 import (
     MAGIC,
@@ -32,6 +35,7 @@ from tomd_datasets.sources._ros1 import (
     parse_header,
     record_op,
 )
+from tomd_datasets.sources.rosbag import _CHUNK_SLACK, MAX_MESSAGE_BYTES, decompress_bounded
 from tomd_datasets.sources.topicmap import normalize_msgtype
 
 __all__ = ["SalvageReport", "salvage_bag"]
@@ -131,8 +135,6 @@ def _read_exact(f: BinaryIO, n: int, size: int) -> bytes:
 
 def _decompress_partial(kind: str, data: bytes, where: str, limit: int) -> tuple[bytes, bool]:
     """(decompressed bytes, complete?) — as much as the data allows, at most ``limit`` bytes."""
-    from tomd_datasets.sources.rosbag import decompress_bounded
-
     if kind == "none":
         return data, True
     if kind not in ("lz4", "bz2"):
@@ -151,8 +153,6 @@ def _definition_ok(info: dict[str, bytes]) -> bool:
     the rebuilt bag ("could not parse", "hash mismatch"); such a connection is
     dropped and its messages are counted as orphaned.
     """
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-
     try:
         msgtype = normalize_msgtype(info["type"].decode())
         ts = get_typestore(Stores.EMPTY)
@@ -188,10 +188,6 @@ def salvage_bag(
         SourceError: ``src`` is not a ROS1 bag (bad magic).
         ConfigError: ``dst`` exists and ``overwrite`` is off, or equals ``src``.
     """
-    from rosbags.rosbag1 import Writer, WriterError
-
-    from tomd_datasets.sources.rosbag import _CHUNK_SLACK, MAX_MESSAGE_BYTES
-
     chunk_limit = MAX_MESSAGE_BYTES + _CHUNK_SLACK
     src, dst = Path(src), Path(dst)
     if not src.is_file():

@@ -23,6 +23,7 @@ import csv
 import json
 import math
 import os
+import queue as q
 import shutil
 from collections.abc import Iterable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -36,12 +37,16 @@ from typing import IO, Any, Literal
 import cv2
 import numpy as np
 import numpy.typing as npt
+from rosbags.rosbag1 import Writer
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from tqdm import tqdm
 
 from tomd_datasets._io import atomic_write_text
 from tomd_datasets.errors import ConfigError
+from tomd_datasets.labels import encode_mask_palette, illumination_level
 from tomd_datasets.rig import Calibration
 from tomd_datasets.sources.records import GnssFix, ImuReading, Stream, Twist
+from tomd_datasets.synth.world import generate_sequence, sequence_name, sequence_world
 
 __all__ = [
     "DEFAULT_BAG_TOPICS",
@@ -99,9 +104,6 @@ class BagSink:
         lux_type: LuxType = "float32",
         topics: dict[Stream, str] | None = None,
     ) -> None:
-        from rosbags.rosbag1 import Writer
-        from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-
         self.path = path
         self.partial = path.with_name(path.name + ".partial")
         if self.partial.exists():
@@ -464,8 +466,6 @@ class SequenceSummary:
 
 
 def _level(lux: float) -> str:
-    from tomd_datasets.labels import illumination_level
-
     return illumination_level(lux)
 
 
@@ -478,9 +478,6 @@ def _init_worker(queue: Any) -> None:
 
 
 def _write_sequence(out: Path, cfg: Any, index: int, opts: SynthOptions) -> SequenceSummary:
-    from tomd_datasets.labels import encode_mask_palette
-    from tomd_datasets.synth.world import generate_sequence, sequence_name, sequence_world
-
     name = sequence_name(cfg, index)
     summary = SequenceSummary(name=name, index=index)
     calib = sequence_world(cfg, index).calibration
@@ -564,8 +561,6 @@ def write_synth(
     Raises:
         ConfigError: bad options, or outputs already exist and ``overwrite`` is off.
     """
-    from tomd_datasets.synth.world import sequence_name
-
     opts = (opts or SynthOptions()).validated()
     cfg = cfg.validated()
     out = Path(out)
@@ -608,8 +603,6 @@ def write_synth(
                 summaries = [f.result() for f in futs]
     finally:
         bar.close()
-    from tomd_datasets.synth.world import sequence_world
-
     calib = sequence_world(cfg, 0).calibration
     (out / "calibration.txt").write_text(calib.to_text(), encoding="utf-8")
     meta = {
@@ -631,8 +624,6 @@ class _BarQueue:
 
 
 def _drain(queue: Any, bar: Any, timeout: float) -> None:
-    import queue as q
-
     try:
         n = queue.get(timeout=timeout) if timeout > 0 else queue.get_nowait()
         bar.update(n)

@@ -4,7 +4,40 @@ from __future__ import annotations
 
 import json
 
-from tomd_datasets.cli import main
+import pytest
+
+from model_zoo.benchmark.cli import main
+
+VERBS = [
+    "demo",
+    "synth",
+    "inspect",
+    "convert",
+    "validate",
+    "push",
+    "train",
+    "evaluate",
+    "leaderboard",
+    "salvage",
+]
+
+
+def test_tomd_help_lists_every_verb_of_both_packages(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["--help"])
+    assert info.value.code == 0
+    out = capsys.readouterr().out
+    assert "New here? `tomd demo`" in out
+    verbs = [ln.split()[0] for ln in out.splitlines() if ln[:4] == "    " and ln[4:5] != " "]
+    assert verbs == VERBS
+
+
+@pytest.mark.parametrize("verb", VERBS)
+def test_verb_help(verb, capsys):
+    with pytest.raises(SystemExit) as info:
+        main([verb, "--help"])
+    assert info.value.code == 0
+    assert "usage: tomd " + verb in capsys.readouterr().out
 
 
 def test_train_evaluate_leaderboard(tiny_repo, tmp_path, capsys):

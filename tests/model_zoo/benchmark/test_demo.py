@@ -12,7 +12,7 @@ pytest.importorskip("matplotlib")
 
 @pytest.mark.slow
 def test_demo_small(tmp_path, capsys):
-    from tomd_datasets.cli import main
+    from model_zoo.benchmark.cli import main
 
     out = tmp_path / "demo"
     argv = [

@@ -1,0 +1,208 @@
+"""``tomd demo``: the whole pipeline on a small synthetic TOMD.
+
+It sits on top of both packages (synthesis and conversion from
+``tomd_datasets``, training, evaluation and the leaderboard from the zoo), so it
+lives here and not in the data package. Building its parser imports nothing
+heavy; running it imports torch, datasets and the rest.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from model_zoo.errors import require_models_extra
+from tomd_datasets.cliargs import size
+
+__all__ = ["add_parser"]
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "demo",
+        help="the whole pipeline on a small synthetic TOMD (start here)",
+        description="Synthesise a small mini-TOMD (bags and released layout) into OUT, "
+        "convert the bags into a Hub-ready dataset repository (OUT/tomd), train the "
+        "RGB-only model, the mixed RGB + rgD_d fusion model and the early rgD_d fusion "
+        "model (tiny variants, small resolution), evaluate each per illumination level on "
+        "the test split, print the leaderboard (Table IV) and write the pictures. About "
+        "2.5 minutes on 2 idle CPU cores. "
+        "Outputs: OUT/models/<name> (save_pretrained), OUT/results/<name>.json, "
+        "OUT/leaderboard/ (Markdown + CSV), OUT/figures/*.png.",
+    )
+    p.add_argument(
+        "out", nargs="?", type=Path, default=Path("tomd-demo"), help="default ./tomd-demo"
+    )
+    p.add_argument("--seed", type=int, default=0, help="world and training seed (default 0)")
+    p.add_argument(
+        "--size",
+        type=lambda s: size(s, "--size"),
+        default=(160, 96),
+        metavar="WxH",
+        help="training / model input resolution (default 160x96; scoring is at 320x180)",
+    )
+    p.add_argument("--epochs", type=int, default=_DEMO_EPOCHS, help=f"default {_DEMO_EPOCHS}")
+    p.add_argument("--batch-size", type=int, default=8, help="default 8")
+    p.add_argument("--lr", type=float, default=0.01, help="default 0.01 (tiny models from scratch)")
+    p.add_argument("--duration", type=float, help="seconds per sequence (default 10)")
+    p.add_argument(
+        "--image-size",
+        type=lambda s: size(s, "--image-size"),
+        metavar="WxH",
+        help="synthetic camera resolution (default 320x180)",
+    )
+    p.add_argument(
+        "--models",
+        type=lambda s: tuple(m.strip() for m in s.split(",") if m.strip()),
+        default=_DEMO_MODELS,
+        metavar="A,B,...",
+        help=f"registry names to train and compare (default {','.join(_DEMO_MODELS)})",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=_cmd_demo)
+
+
+#: Demo training length: enough for both tiny models to converge on 240 frames.
+_DEMO_EPOCHS = 10
+# RGB only, the paper's best setting (mixed RGB + rgD_d) and early rgD_d fusion: on the
+# synthetic world early fusion is the row that beats RGB at low lux (see the README)
+_DEMO_MODELS = ("dmf_none_rgb_rgb", "dmf_mixed_rgb_rgdd", "dmf_early_rgdd_rgdd")
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    require_models_extra("the training part of the demo")
+    # heavy: torch (the zoo, training), datasets and pyarrow (conversion), numpy and
+    # rosbags (synthesis)
+    import datasets
+
+    import model_zoo
+    from model_zoo.benchmark import TrainConfig, evaluate_model, format_result, train, write_result
+    from model_zoo.benchmark.leaderboard import Leaderboard, load_results
+    from tomd_datasets.dataset import ConvertOptions, convert
+    from tomd_datasets.synth.world import SynthConfig
+    from tomd_datasets.synth.writers import SynthOptions, write_synth
+
+    t0 = time.perf_counter()
+    out: Path = args.out
+    for name in args.models:
+        model_zoo.get_model_spec(name)  # unknown names fail before any work
+    cfg = SynthConfig(seed=args.seed)
+    if args.duration is not None:
+        cfg = replace(cfg, duration_s=args.duration)
+    if args.image_size is not None:
+        cfg = replace(cfg, image_size=args.image_size)
+    cfg = cfg.validated()
+    steps = 3 + len(args.models)
+    print(f"[1/{steps}] synthesising {cfg.sequences} sequences x {cfg.duration_s:g} s into {out}")
+    for s in write_synth(out, cfg, SynthOptions(overwrite=True), progress=not args.quiet):
+        lux = f"lux {s.lux_min:.1f}..{s.lux_max:.1f}"
+        print(f"  {s.name}: {s.lidar_frames} frames, {s.masks} masks, {lux}")
+    repo = out / "tomd"
+    print(f"[2/{steps}] converting the bags into a dataset repository at {repo}")
+    result = convert([out / "bags"], repo, ConvertOptions(overwrite=True, progress=not args.quiet))
+    print("  " + result.summary().replace("\n", "\n  "))
+    if args.quiet:
+        datasets.disable_progress_bars()
+    results: list[Path] = []
+    for i, name in enumerate(args.models):
+        print(
+            f"[{3 + i}/{steps}] training {name} (tiny) at {args.size[0]}x{args.size[1]}, "
+            f"{args.epochs} epochs, then evaluating it on the test split"
+        )
+        run = train(
+            TrainConfig(
+                model=name,
+                data=str(repo),
+                out=out / "runs" / name,
+                size=args.size,
+                tiny=True,
+                epochs=args.epochs,
+                batch_size=args.batch_size,
+                lr=args.lr,
+                seed=args.seed,
+                progress=not args.quiet,
+            )
+        )
+        run.model.save_pretrained(out / "models" / name)
+        print(
+            f"  {run.steps} steps in {run.seconds:.0f} s, loss {run.losses[0]:.3f} -> "
+            f"{run.losses[-1]:.3f}; saved to {out / 'models' / name}"
+        )
+        res = evaluate_model(
+            run.model,
+            str(repo),
+            input_size=args.size,
+            weights=str(out / "models" / name),
+            save_predictions=out / "predictions" / name,
+            progress=not args.quiet,
+        )
+        print("  " + format_result(res).replace("\n", "\n  "))
+        results.append(write_result(res, out / "results" / f"{name}.json"))
+    print(f"[{steps}/{steps}] leaderboard and figures")
+    board = Leaderboard(load_results(results))
+    board.write(out / "leaderboard")
+    print(board.table4())
+    print()
+    print(board.table3())
+    figures = _demo_figures(out, repo, results)
+    print(f"  figures: {', '.join(str(f) for f in figures)}")
+    took = time.perf_counter() - t0
+    print(f"done in {took:.0f} s: data in {out}, leaderboard in {out / 'leaderboard'}")
+    return 0
+
+
+def _demo_figures(out: Path, repo: Path, results: list[Path]) -> list[Path]:
+    """Overlays (one test frame per level), LiDAR on the image, lux over time, IoU vs lux."""
+    # heavy: matplotlib (figures), datasets, numpy
+    import datasets
+    import numpy as np
+
+    from model_zoo.benchmark import figures, read_result
+    from tomd_datasets.dataset import load
+    from tomd_datasets.labels import load_mask
+
+    figdir = out / "figures"
+    loaded = [read_result(p) for p in results]
+    test = load(str(repo), "annotated", split="test", modalities=("rgb", "sparse_depth"))
+    picks: dict[int, int] = {}
+    for i in range(len(test)):
+        picks.setdefault(int(test[i]["illumination"]), i)
+    rows: list[dict[str, Any]] = []
+    preds: dict[str, list[Any]] = {r["submission"]["name"]: [] for r in loaded}
+    for level in sorted(picks):
+        row = test[picks[level]]
+        rgb = row["rgb"].numpy().transpose(1, 2, 0)
+        name = ("low", "medium", "high")[level] if 0 <= level < 3 else "unknown"
+        rows.append(
+            {
+                "rgb": rgb,
+                "mask": row["mask"].numpy(),
+                "title": f"{name}, {float(row['lux']):.0f} lx",
+            }
+        )
+        for r in loaded:
+            model = r["submission"]["name"]
+            path = out / "predictions" / model / row["sequence"] / f"{row['timestamp_ns']}.png"
+            preds[model].append(load_mask(path))
+    made = [figures.prediction_overlays(figdir / "predictions.png", rows, preds)]
+    first = test[0]
+    made.append(
+        figures.lidar_overlay(
+            figdir / "lidar_on_image.png",
+            first["rgb"].numpy().transpose(1, 2, 0),
+            first["sparse_depth"].numpy()[0],
+        )
+    )
+    seqs = datasets.load_dataset(str(repo), "sequences")
+    series = {}
+    for name, split in seqs.items():
+        cols = split.select_columns(["timestamp_ns", "lux"])
+        t = np.asarray(cols["timestamp_ns"], dtype=np.int64)
+        lux = np.asarray([np.nan if v is None else v for v in cols["lux"]], dtype=np.float64)
+        series[name] = ((t - t.min()) / 1e9, lux)
+    made.append(figures.lux_over_time(figdir / "lux_over_time.png", series))
+    made.append(figures.iou_vs_lux(figdir / "iou_vs_lux.png", loaded))
+    return made
