@@ -34,9 +34,7 @@ def _module_name(path: Path) -> str:
 
 
 def _modules() -> dict[str, Path]:
-    return {
-        _module_name(p): p for top in PACKAGES for p in sorted((ROOT / top).rglob("*.py"))
-    }
+    return {_module_name(p): p for top in PACKAGES for p in sorted((ROOT / top).rglob("*.py"))}
 
 
 def _imports(name: str, path: Path, known: set[str]) -> set[str]:

@@ -108,3 +108,39 @@ def test_evaluate_needs_something_to_score(tiny_repo, capsys):
     assert "nothing to score" in capsys.readouterr().err
     assert main(["evaluate", str(tiny_repo), "--predictions", "/nonexistent/dir"]) == 2
     assert "no such predictions folder" in capsys.readouterr().err
+
+
+@pytest.fixture
+def fresh_datasets_cache(tmp_path, monkeypatch):
+    """A new datasets cache per run (a cached split prints no bar), bars back on afterwards."""
+    import datasets
+
+    runs = iter(range(100))
+
+    def new_cache():
+        monkeypatch.setattr(datasets.config, "HF_DATASETS_CACHE", tmp_path / f"c{next(runs)}")
+
+    yield new_cache
+    datasets.enable_progress_bars()
+
+
+@pytest.mark.parametrize("verb", ["train", "evaluate"])
+def test_quiet_means_no_datasets_progress_bars(
+    verb, tiny_repo, tmp_path, fresh_datasets_cache, capsys
+):
+    run = tmp_path / "run"
+    argv = {
+        "train": ["train", "dmf_none_rgb_rgb", str(tiny_repo), "--out", str(run), "--tiny"]
+        + ["--size", "32x18", "--batch-size", "4", "--max-steps", "1"],
+        "evaluate": ["evaluate", str(tiny_repo), "--model", "dmf_none_rgb_rgb", "--tiny"]
+        + ["--size", "32x18"],
+    }[verb]
+    fresh_datasets_cache()
+    assert main(argv) == 0
+    loud = capsys.readouterr()
+    assert "Generating" in loud.err + loud.out  # without --quiet the bars are there
+    fresh_datasets_cache()
+    assert main([*argv, "--quiet"]) == 0
+    quiet = capsys.readouterr()
+    assert "Generating" not in quiet.err + quiet.out
+    assert "%|" not in quiet.err  # nor any other tqdm bar
