@@ -35,8 +35,10 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "support"))
 
 from _util import ouster_scan, peak_memory_mib  # noqa: E402
+from ipbasic_reference import fill_in_fast_reference, fill_in_multiscale_reference  # noqa: E402
 
 from tomd_datasets.geometry import completion, projection  # noqa: E402
 from tomd_datasets.rig import default_calibration  # noqa: E402
@@ -119,8 +121,8 @@ def main(argv: list[str] | None = None) -> int:
         ("fill_in_multiscale (bilateral)", completion.fill_in_multiscale, {}),
     ]
     refs = {
-        completion.fill_in_fast: completion._fill_in_fast_reference,
-        completion.fill_in_multiscale: completion._fill_in_multiscale_reference,
+        completion.fill_in_fast: fill_in_fast_reference,
+        completion.fill_in_multiscale: fill_in_multiscale_reference,
     }
     for name, fn, kw in variants:
         ref_fn = refs[fn]

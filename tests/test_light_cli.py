@@ -22,8 +22,8 @@ try:
     code = main(json.loads(sys.argv[1]))
 except SystemExit as exit_:
     code = exit_.code
-print(json.dumps({"code": code, "loaded": [m for m in %r if m in sys.modules]}))
-""" % (HEAVY,)
+print(json.dumps({"code": code, "loaded": [m for m in HEAVY if m in sys.modules]}))
+""".replace("HEAVY", repr(HEAVY))
 
 
 def _run(argv: list[str]) -> dict:

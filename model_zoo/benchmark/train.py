@@ -31,7 +31,7 @@ import math
 import os
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
@@ -657,8 +657,3 @@ def _train(
         model_dir=model_dir,
         seconds=time.perf_counter() - started,
     )
-
-
-def with_overrides(cfg: TrainConfig, **changes: Any) -> TrainConfig:
-    """``dataclasses.replace`` that re-validates (convenience for scripts)."""
-    return replace(cfg, **changes).validated()

@@ -1153,8 +1153,3 @@ def _publish(
     shutil.rmtree(trash, ignore_errors=True)
     if work_root is not None:
         shutil.rmtree(work_root, ignore_errors=True)
-
-
-def iter_files(out: Path) -> Iterator[Path]:
-    """The Parquet files of a repository, sorted."""
-    yield from sorted((out / schema.DATA_DIR).rglob("*.parquet"))

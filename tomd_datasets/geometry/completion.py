@@ -37,9 +37,9 @@ in per-thread scratch buffers reused across calls (:func:`clear_scratch`
 frees them), because first-touch page faults on fresh multi-megabyte arrays
 cost as much as a filter pass on a virtual machine.
 
-Results are bit-identical to the straightforward whole-image versions kept as
-``_fill_in_fast_reference`` and ``_fill_in_multiscale_reference``, the test
-oracle and the benchmark baseline. (OpenCV's bilateral filter depends on the
+Results are bit-identical to the straightforward whole-image versions kept
+with the tests (``tests/support/ipbasic_reference.py``), the test oracle and
+the benchmark baseline. (OpenCV's bilateral filter depends on the
 image's global min/max, which the band preserves, and rounds the first two
 rows' corner pixels differently, which is why the blurs always run at the
 rows where the whole-image computation has them.)
@@ -167,134 +167,6 @@ def _check_options(max_depth: float, blur_type: str) -> float:
     if blur_type not in ("bilateral", "gaussian"):
         raise GeometryError(f"blur_type must be 'bilateral' or 'gaussian', got {blur_type!r}")
     return md
-
-
-# -- shared steps ---------------------------------------------------------------------
-
-
-def _invert_reference(depth: Float32Array, max_depth: float) -> Float32Array:
-    """``max_depth − min(d, max_depth)`` where ``d > 0.1``, else 0 (float32)."""
-    md = np.float32(max_depth)
-    out = np.zeros_like(depth)
-    valid = depth > _EPS32
-    out[valid] = md - np.minimum(depth[valid], md)
-    return out
-
-
-def _uninvert_reference(inv: Float32Array, max_depth: float) -> Float32Array:
-    md = np.float32(max_depth)
-    out = np.zeros_like(inv)
-    valid = inv > _EPS32
-    out[valid] = md - inv[valid]
-    return out
-
-
-# -- reference implementations (whole image, steps as described) ------------------------
-
-
-def _fill_empty_reference(img: Float32Array, source: Float32Array) -> None:
-    empty = img < _EPS32
-    img[empty] = source[empty]
-
-
-def _extend_columns_up_reference(img: Float32Array) -> None:
-    top = np.argmax(img > _EPS32, axis=0)
-    values = img[top, np.arange(img.shape[1])]
-    for col in range(img.shape[1]):
-        img[: top[col], col] = values[col]
-
-
-def _fill_in_fast_reference(
-    depth: npt.ArrayLike,
-    *,
-    max_depth: float = DEFAULT_MAX_DEPTH,
-    extrapolate: bool = False,
-    blur_type: BlurType = "bilateral",
-) -> Float32Array:
-    """Whole-image ``fill_in_fast``, step by step: the oracle for :func:`fill_in_fast`."""
-    md = _check_options(max_depth, blur_type)
-    inv = _invert_reference(_as_depth(depth), md)
-    inv = _cv.dilate(inv, _DIAMOND_5)
-    inv = _cv.morphologyEx(inv, _cv.MORPH_CLOSE, _FULL_5)
-    _fill_empty_reference(inv, _cv.dilate(inv, _FULL_7))
-    if extrapolate:
-        _extend_columns_up_reference(inv)
-        _fill_empty_reference(inv, _cv.dilate(inv, _FULL_31))
-    inv = _cv.medianBlur(inv, 5)
-    if blur_type == "bilateral":
-        inv = _cv.bilateralFilter(inv, 5, 1.5, 2.0)
-    else:
-        valid = inv > _EPS32
-        blurred = _cv.GaussianBlur(inv, (5, 5), 0)
-        inv[valid] = blurred[valid]
-    return _uninvert_reference(inv, md)
-
-
-def _fill_in_multiscale_reference(
-    depth: npt.ArrayLike,
-    *,
-    max_depth: float = DEFAULT_MAX_DEPTH,
-    extrapolate: bool = False,
-    blur_type: BlurType = "bilateral",
-) -> Float32Array:
-    """Whole-image ``fill_in_multiscale``, step by step: oracle for :func:`fill_in_multiscale`."""
-    md = _check_options(max_depth, blur_type)
-    d = _as_depth(depth)
-    near = (d > _EPS32) & (d <= _NEAR_MAX)
-    med = (d > _NEAR_MAX) & (d <= _MED_MAX)
-    far = d > _MED_MAX
-    s1 = _invert_reference(d, md)
-
-    dil_far = _cv.dilate(s1 * far, _CROSS_3)
-    dil_med = _cv.dilate(s1 * med, _CROSS_5)
-    dil_near = _cv.dilate(s1 * near, _CROSS_7)
-    s2 = s1.copy()
-    for dil in (dil_far, dil_med, dil_near):  # far first, so nearer bins overwrite
-        hit = dil > _EPS32
-        s2[hit] = dil[hit]
-
-    s3 = _cv.morphologyEx(s2, _cv.MORPH_CLOSE, _FULL_5)
-
-    s4 = s3.copy()
-    blurred = _cv.medianBlur(s3, 5)
-    valid = s3 > _EPS32
-    s4[valid] = blurred[valid]
-
-    top = np.argmax(s4 > _EPS32, axis=0)
-    top_mask = np.arange(d.shape[0])[:, None] >= top[None, :]
-    empty = (s4 <= _EPS32) & top_mask
-    dilated = _cv.dilate(s4, _FULL_9)
-    s5 = s4.copy()
-    s5[empty] = dilated[empty]
-
-    s6 = s5.copy()
-    if extrapolate:
-        _extend_columns_up_reference(s6)
-        top_mask = np.ones(d.shape, dtype=bool)
-    else:
-        top = np.argmax(s5 > _EPS32, axis=0)
-        top_mask = np.arange(d.shape[0])[:, None] >= top[None, :]
-
-    s7 = s6
-    for _ in range(_MULTI_FILL_ITERATIONS):
-        empty = (s7 < _EPS32) & top_mask
-        dilated = _cv.dilate(s7, _FULL_5)
-        s7[empty] = dilated[empty]
-
-    blurred = _cv.medianBlur(s7, 5)
-    valid = (s7 > _EPS32) & top_mask
-    s7[valid] = blurred[valid]
-
-    if blur_type == "gaussian":
-        blurred = _cv.GaussianBlur(s7, (5, 5), 0)
-        valid = (s7 > _EPS32) & top_mask
-        s7[valid] = blurred[valid]
-    else:
-        # As published: the bilateral result is written where pixels were
-        # valid *before* the median (the Gaussian branch re-tests after it).
-        blurred = _cv.bilateralFilter(s7, 5, 0.5, 2.0)
-        s7[valid] = blurred[valid]
-    return _uninvert_reference(s7, md)
 
 
 # -- fast implementations ------------------------------------------------------------------
@@ -554,10 +426,12 @@ def fill_in_fast(
     """
     md = _check_options(max_depth, blur_type)
     d = _as_depth(depth)
-    if d.size == 1:  # OpenCV's bindings read a 1x1 array as a scalar
-        return _fill_in_fast_reference(
-            d, max_depth=md, extrapolate=extrapolate, blur_type=blur_type
-        )
+    if d.size == 1:
+        # OpenCV's bindings read a 1x1 array as a scalar; 1x2 of that pixel is the
+        # same constant image to every filter (morphology, median, blurs alike)
+        return fill_in_fast(
+            np.repeat(d, 2, axis=1), max_depth=md, extrapolate=extrapolate, blur_type=blur_type
+        )[:, :1].copy()
     height, width = d.shape
     out = np.zeros((height, width), dtype=np.float32)
     span = _data_rows(d, md)
@@ -685,10 +559,10 @@ def fill_in_multiscale(
     """
     md = _check_options(max_depth, blur_type)
     d = _as_depth(depth)
-    if d.size == 1:  # OpenCV's bindings read a 1x1 array as a scalar
-        return _fill_in_multiscale_reference(
-            d, max_depth=md, extrapolate=extrapolate, blur_type=blur_type
-        )
+    if d.size == 1:  # as in fill_in_fast: the same constant image, as 1x2
+        return fill_in_multiscale(
+            np.repeat(d, 2, axis=1), max_depth=md, extrapolate=extrapolate, blur_type=blur_type
+        )[:, :1].copy()
     height, width = d.shape
     out = np.zeros((height, width), dtype=np.float32)
     span = _data_rows(d, md)

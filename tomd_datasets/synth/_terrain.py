@@ -74,11 +74,6 @@ class Trail:
         k = self.wavenumbers
         return np.asarray(np.sum(self.amps * k * np.cos(k * a64 + self.phases), axis=-1))
 
-    def lateral_d2(self, a: FArr) -> F64:
-        a64 = np.asarray(a, np.float64)[..., None]
-        k = self.wavenumbers
-        return np.asarray(-np.sum(self.amps * k * k * np.sin(k * a64 + self.phases), axis=-1))
-
     @property
     def axes(self) -> tuple[F64, F64]:
         u = np.array([np.cos(self.heading), np.sin(self.heading)])
@@ -138,9 +133,6 @@ class Trail:
     # -- arc length -----------------------------------------------------------
     def a_of_s(self, s: npt.ArrayLike) -> F64:
         return np.interp(np.asarray(s, np.float64), self.s_table, self.a_table)
-
-    def s_of_a(self, a: npt.ArrayLike) -> F64:
-        return np.interp(np.asarray(a, np.float64), self.a_table, self.s_table)
 
 
 def make_trail(seed: int, length_m: float, half_width: float, depth: float) -> Trail:
@@ -392,16 +384,6 @@ class Terrain:
         return h, gx, gy, lip, inside
 
     # -- queries --------------------------------------------------------------
-    def height_smooth(self, x: FArr, y: FArr) -> tuple[F32, npt.NDArray[np.bool_]]:
-        """``S`` at points (fine grid where it exists, else coarse) and the fine mask."""
-        inside = self.fine.inside(x, y)
-        h = self.fine(x, y)
-        if not inside.all():
-            out = np.flatnonzero(~inside.ravel())
-            hf = h.reshape(-1)
-            hf[out] = self.coarse(np.asarray(x).reshape(-1)[out], np.asarray(y).reshape(-1)[out])
-        return h, inside
-
     def surface(self, x: FArr, y: FArr) -> tuple[F32, F32, F32]:
         """Full height ``h`` (with grass relief) and its gradient at points (x, y)."""
         x32 = np.asarray(x, np.float32)

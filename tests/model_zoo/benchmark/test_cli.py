@@ -130,11 +130,11 @@ def test_quiet_means_no_datasets_progress_bars(
 ):
     run = tmp_path / "run"
     argv = {
-        "train": ["train", "dmf_none_rgb_rgb", str(tiny_repo), "--out", str(run), "--tiny"]
-        + ["--size", "32x18", "--batch-size", "4", "--max-steps", "1"],
-        "evaluate": ["evaluate", str(tiny_repo), "--model", "dmf_none_rgb_rgb", "--tiny"]
-        + ["--size", "32x18"],
-    }[verb]
+        "train": ["train", "dmf_none_rgb_rgb", str(tiny_repo), "--out", str(run), "--tiny"],
+        "evaluate": ["evaluate", str(tiny_repo), "--model", "dmf_none_rgb_rgb", "--tiny"],
+    }[verb] + ["--size", "32x18", "--batch-size", "4"]
+    if verb == "train":
+        argv += ["--max-steps", "1"]
     fresh_datasets_cache()
     assert main(argv) == 0
     loud = capsys.readouterr()

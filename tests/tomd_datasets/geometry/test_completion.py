@@ -9,11 +9,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from ipbasic_reference import fill_in_fast_reference, fill_in_multiscale_reference
 
 from tomd_datasets.errors import GeometryError
 from tomd_datasets.geometry.completion import (
-    _fill_in_fast_reference,
-    _fill_in_multiscale_reference,
     clear_scratch,
     fill_in_fast,
     fill_in_multiscale,
@@ -22,8 +21,8 @@ from tomd_datasets.geometry.projection import project_to_depth
 from tomd_datasets.rig import default_calibration
 
 FUNCS = {
-    "fast": (fill_in_fast, _fill_in_fast_reference),
-    "multiscale": (fill_in_multiscale, _fill_in_multiscale_reference),
+    "fast": (fill_in_fast, fill_in_fast_reference),
+    "multiscale": (fill_in_multiscale, fill_in_multiscale_reference),
 }
 VARIANTS = [
     (name, extrapolate, blur)
@@ -281,8 +280,8 @@ def test_fast_equals_reference_on_random_maps(seed, height, width, density, max_
 def test_scratch_reuse_and_threads_do_not_change_results():
     a = lidar_like(270, 480, rows=64, cols=1024, seed=1)
     b = lidar_like(135, 240, rows=32, cols=512, seed=2)
-    want_a = _fill_in_multiscale_reference(a)
-    want_b = _fill_in_multiscale_reference(b)
+    want_a = fill_in_multiscale_reference(a)
+    want_b = fill_in_multiscale_reference(b)
     # alternate sizes so scratch buffers are reused at other shapes
     for _ in range(2):
         np.testing.assert_array_equal(fill_in_multiscale(a), want_a)
@@ -331,3 +330,15 @@ def test_bad_options_raise_geometry_error(name):
     for bad in (0.0, -1.0, float("nan"), float("inf"), 1e7, "far"):
         with pytest.raises(GeometryError, match="max_depth"):
             complete(name, d, max_depth=bad)
+
+
+@pytest.mark.parametrize("name", ["fast", "multiscale"])
+@pytest.mark.parametrize("extrapolate", [False, True])
+@pytest.mark.parametrize("blur", ["bilateral", "gaussian"])
+@pytest.mark.parametrize("value", [0.0, 0.05, 0.3, 7.25, 33.0, 99.95, 150.0])
+def test_single_pixel_equals_reference(name, extrapolate, blur, value):
+    fast, ref = FUNCS[name]
+    d = np.full((1, 1), value, np.float32)
+    got = fast(d, extrapolate=extrapolate, blur_type=blur)
+    assert got.shape == (1, 1)
+    np.testing.assert_array_equal(got, ref(d, extrapolate=extrapolate, blur_type=blur))
