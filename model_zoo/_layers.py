@@ -1,46 +1,43 @@
-"""Small building blocks shared by the model families."""
+"""Small building blocks shared by the model families.
+
+The conv-norm-act block and stochastic depth are timm's (``timm.layers``), as
+every timm model family uses them. :class:`InputBatchNorm` and
+:func:`split_batchnorms` stay here: timm has no layer that keeps one set of
+batch-norm statistics per input in front of shared convolutions.
+"""
 
 from __future__ import annotations
 
 import copy
 
-import torch
 from torch import Tensor, nn
 
 __all__ = ["ConvBNReLU", "DropPath", "InputBatchNorm", "split_batchnorms"]
 
 
-class ConvBNReLU(nn.Sequential):
-    """Conv (no bias, "same" padding for odd k) → BatchNorm → ReLU (mmseg's ConvModule)."""
+def ConvBNReLU(in_channels: int, out_channels: int, kernel_size: int = 1) -> nn.Module:
+    """Conv (no bias, "same" padding for odd k) → BatchNorm → ReLU (mmseg's ConvModule).
 
-    def __init__(self, in_channels: int, out_channels: int, kernel_size: int = 1) -> None:
-        super().__init__(
-            nn.Conv2d(in_channels, out_channels, kernel_size, padding=kernel_size // 2, bias=False),
-            nn.BatchNorm2d(out_channels),
-            nn.ReLU(inplace=True),
-        )
+    ``timm.layers.ConvNormAct``: parameters ``conv.weight`` and ``bn.*``.
+    """
+    from timm.layers.conv_bn_act import ConvNormAct  # heavy: timm (its models load with it)
+
+    layer: nn.Module = ConvNormAct(
+        in_channels, out_channels, kernel_size, bias=False, act_layer=nn.ReLU
+    )
+    return layer
 
 
-class DropPath(nn.Module):
+def DropPath(p: float = 0.0) -> nn.Module:
     """Stochastic depth: zero a residual branch per sample with probability ``p`` (train only).
 
-    Kept samples are scaled by 1/(1-p) so the expectation is unchanged.
+    Kept samples are scaled by 1/(1-p) so the expectation is unchanged
+    (``timm.layers.DropPath``).
     """
+    from timm.layers.drop import DropPath as TimmDropPath  # heavy: timm (its models load with it)
 
-    def __init__(self, p: float = 0.0) -> None:
-        super().__init__()
-        self.p = p
-
-    def forward(self, x: Tensor) -> Tensor:
-        """Any shape ``(B, ...)`` → same shape."""
-        if self.p == 0.0 or not self.training:
-            return x
-        keep = 1.0 - self.p
-        mask = torch.empty((x.shape[0],) + (1,) * (x.dim() - 1), dtype=x.dtype, device=x.device)
-        return x * mask.bernoulli_(keep) / keep
-
-    def extra_repr(self) -> str:
-        return f"p={self.p}"
+    layer: nn.Module = TimmDropPath(p)
+    return layer
 
 
 class InputBatchNorm(nn.Module):

@@ -181,8 +181,8 @@ def test_paper_configuration_is_drn_a_50_at_output_stride_8(make_inputs) -> None
     assert backbone.layer3[1].conv2.dilation == (2, 2)
     assert backbone.layer4[1].conv2.dilation == (4, 4)
     assert [dcm_.kernel_size for dcm_ in model.head.dcms] == [1, 3, 5, 7]
-    assert model.head.bottleneck[0].in_channels == 2048 + 4 * 512
-    assert model.head.bottleneck[0].out_channels == 512
+    assert model.head.bottleneck.conv.in_channels == 2048 + 4 * 512
+    assert model.head.bottleneck.conv.out_channels == 512
     assert model.head.dropout.p == pytest.approx(0.1)
     with torch.no_grad():
         normed = model.preprocess(make_inputs(("rgb", "rgd_d"), batch=1, height=64, width=64))
