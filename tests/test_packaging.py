@@ -12,15 +12,26 @@ def _pyproject():
     return tomllib.loads((ROOT / "pyproject.toml").read_text())
 
 
-def test_every_subpackage_is_listed():
+def test_every_package_setuptools_finds_is_listed():
+    """The list in pyproject equals setuptools' discovery (+ the mapped loading_script)."""
+    from setuptools import find_namespace_packages
+
     listed = set(_pyproject()["tool"]["setuptools"]["packages"])
-    found = set()
-    for top in ("tomd_datasets", "model_zoo"):
-        for init in (ROOT / top).rglob("__init__.py"):
-            found.add(".".join(init.parent.relative_to(ROOT).parts))
-    missing = found - listed
-    assert not missing, f"add to [tool.setuptools].packages: {sorted(missing)}"
-    assert "tomd_datasets.loading_script" in listed
+    found = {
+        p
+        for p in find_namespace_packages(str(ROOT), include=["tomd_datasets*", "model_zoo*"])
+        if "__pycache__" not in p
+    }
+    assert "tomd_datasets.data" in found  # a data folder is a package too (topics.toml)
+    assert sorted(found - listed) == [], "add to [tool.setuptools].packages"
+    assert sorted(listed - found) == ["tomd_datasets.loading_script"]
+
+
+def test_data_files_ship():
+    cfg = _pyproject()["tool"]["setuptools"]["package-data"]
+    assert (ROOT / "tomd_datasets" / "data" / "topics.toml").is_file()
+    assert cfg["tomd_datasets.data"] == ["*"]
+    assert {"*.md", "*.yaml"} <= set(cfg["tomd_datasets.loading_script"])
 
 
 def test_loading_script_is_mapped_and_declarative():

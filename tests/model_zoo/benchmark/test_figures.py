@@ -22,6 +22,54 @@ def test_overlay_colours():
     assert tuple(out[1, 1]) == (0, 0, 0)  # neither: the image
 
 
+def _read(path):
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    assert img is not None, f"{path} is not an image"
+    return img[..., ::-1].astype(int)  # RGB
+
+
+def _hues(img):
+    """Pixel counts of green-, red- and yellow-dominant colour."""
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    green = (g > r + 40) & (g > b + 40)
+    red = (r > g + 40) & (r > b + 40)
+    yellow = (r > b + 40) & (g > b + 40) & (abs(r - g) < 40)
+    return int(green.sum()), int(red.sum()), int(yellow.sum())
+
+
+def test_prediction_overlays_draw_ground_truth_and_predictions(tmp_path):
+    pytest.importorskip("matplotlib")
+    rgb = np.zeros((36, 64, 3), np.uint8)
+    gt = np.zeros((36, 64), np.uint8)
+    gt[:, :32] = 1
+    frames = [{"rgb": rgb, "mask": gt, "title": "low, 42 lx"}]
+    right = _read(figures.prediction_overlays(tmp_path / "right.png", frames, {"a": [gt]}))
+    wrong = _read(figures.prediction_overlays(tmp_path / "wrong.png", frames, {"b": [1 - gt]}))
+    g_right, r_right, y_right = _hues(right)
+    g_wrong, r_wrong, y_wrong = _hues(wrong)
+    # a perfect prediction: green (ground truth column) and yellow (overlap), no red
+    assert g_right > 200
+    assert y_right > 200
+    assert r_right == 0
+    # the inverted one: red where it predicts, green where it misses, no overlap
+    assert r_wrong > 200
+    assert g_wrong > g_right
+    assert y_wrong == 0
+
+
+def test_lidar_overlay_draws_the_points(tmp_path):
+    pytest.importorskip("matplotlib")
+    rgb = np.full((36, 64, 3), 128, np.uint8)
+    depth = np.zeros((36, 64), np.float32)
+    depth[20, ::4] = np.linspace(2.0, 30.0, 16)
+    with_points = _read(figures.lidar_overlay(tmp_path / "p.png", rgb, depth))
+    without = _read(figures.lidar_overlay(tmp_path / "n.png", rgb, np.zeros_like(depth)))
+    colourful = lambda img: int((img.max(-1) - img.min(-1) > 60).sum())  # noqa: E731
+    assert colourful(with_points) > colourful(without) + 16  # 16 coloured dots on the grey
+
+
 def test_pngs_are_written(tmp_path):
     pytest.importorskip("matplotlib")
     rng = np.random.default_rng(0)
@@ -47,4 +95,7 @@ def test_pngs_are_written(tmp_path):
         ),
     ]
     for path in made:
-        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        img = _read(path)  # decodes, and is a drawing, not a blank canvas
+        assert img.shape[0] > 50
+        assert img.shape[1] > 50
+        assert img.std() > 10

@@ -62,9 +62,24 @@ def test_streaming_decoding(converted):
     assert rows[0]["dense_depth"].shape == (1, 18, 32)
 
 
-def test_sequences_unlabelled_mask_is_ignored(converted):
-    ds = load(converted, "sequences", split="TOMD_06_14_24_part1")
-    assert ds[0]["mask"].dtype == torch.int64
+def test_sequences_unlabelled_mask_is_ignored(make_tiny, tmp_path):
+    """Every 3rd frame annotated: the others' masks are all IGNORE_INDEX, never 0 or 1."""
+    from tomd_datasets.dataset import ConvertOptions, convert
+    from tomd_datasets.dataset.loading import IGNORE_INDEX
+
+    src = make_tiny(tmp_path / "s", sequences=1, duration_s=1.0, annotate_every=3)
+    repo = tmp_path / "tomd"
+    convert([src / "bags"], repo, ConvertOptions(configs=("sequences",), progress=False))
+    name = "TOMD_06_14_24_part1"  # the synthetic set's first sequence
+    ds = load(repo, "sequences", split=name)
+    masks = [ds[i]["mask"] for i in range(len(ds))]
+    assert len(masks) == 10
+    assert all(m.dtype == torch.int64 and m.shape == (36, 64) for m in masks)
+    unlabelled = [i for i, m in enumerate(masks) if bool((m == IGNORE_INDEX).all())]
+    labelled = [i for i, m in enumerate(masks) if set(m.unique().tolist()) <= {0, 1}]
+    assert len(labelled) == 4  # frames 0, 3, 6, 9
+    assert sorted(labelled + unlabelled) == list(range(10))  # nothing in between
+    assert all(set(masks[i].unique().tolist()) == {0, 1} for i in labelled)
 
 
 def test_decoder_rejects_bad_settings():
