@@ -38,7 +38,12 @@ from huggingface_hub.errors import (
     RepositoryNotFoundError,
     RevisionNotFoundError,
 )
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_model
 from torch import Tensor, nn
+
+from tomd_datasets.dataset._errors import RepoIdError
+from tomd_datasets.dataset._repoid import check_revision
 
 from ._inputs import INPUTS, normalize_input, validate_inputs
 from ._registry import get_architecture, get_model_spec
@@ -146,8 +151,6 @@ class HubModel(
 
     def _save_pretrained(self, save_directory: Path) -> None:
         """Write ``model.safetensors`` and ``config.json`` (the mixin keeps ours)."""
-        from safetensors.torch import save_model
-
         save_model(self, str(save_directory / WEIGHTS_NAME), metadata={"format": "pt"})
         text = json.dumps(self.saved_config(), indent=2, sort_keys=True)
         (save_directory / CONFIG_NAME).write_text(text + "\n", encoding="utf-8")
@@ -313,9 +316,6 @@ def _resolve_file(
             raise PretrainedNotFoundError(f"{source!r} has no {filename}")
         return path
     _check_source(source)
-    from tomd_datasets.dataset._errors import RepoIdError
-    from tomd_datasets.dataset.hub import check_revision
-
     try:
         check_revision(revision)
     except RepoIdError as err:
@@ -367,9 +367,6 @@ def _check_config(config: Mapping[str, Any], source: str, expected_class: str | 
 
 
 def _read_safetensors(path: str) -> dict[str, Tensor]:
-    from safetensors import SafetensorError
-    from safetensors.torch import load_file
-
     try:
         return load_file(path, device="cpu")
     except (SafetensorError, OSError, ValueError, RuntimeError) as err:

@@ -40,14 +40,23 @@ import datetime as _dt
 import hashlib
 import json
 import math
+import platform
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Final
 
+import cv2
 import numpy as np
 import torch
 from torch import Tensor
+from tqdm import tqdm
+
+import model_zoo
+from tomd_datasets import __version__
+from tomd_datasets.dataset import load, read_info
+from tomd_datasets.errors import AnnotationError
+from tomd_datasets.labels import load_mask
 
 from ._errors import BenchmarkError, SubmissionError
 from .metrics import METRIC_DEFINITION, METRIC_VERSION, Confusion, confusion, logits_to_classes
@@ -93,7 +102,6 @@ def dataset_identity(data: str | Path, config: str, split: str) -> dict[str, Any
         RepositoryNotFoundError: not a converted repository.
         SubmissionError: the repository has no such config or split.
     """
-    from tomd_datasets.dataset import read_info
 
     info = read_info(data)
     configs = info.get("configs", {})
@@ -174,7 +182,6 @@ def _open(
     input_size: tuple[int, int] | None,
     limit: int | None,
 ) -> _EvalFrames:
-    from tomd_datasets.dataset import load
 
     native = load(data, config, split=split, modalities=())
     view = None
@@ -218,7 +225,6 @@ def _build_result(
     resolution: tuple[int, int],
     speed: dict[str, Any] | None,
 ) -> dict[str, Any]:
-    from tomd_datasets import __version__
 
     levels: dict[str, Confusion] = {}
     counts: dict[str, int] = {}
@@ -291,7 +297,6 @@ def load_model(name: str | None, weights: str | None, **kwargs: Any) -> Any:
     Raises:
         BenchmarkError: neither given. ModelError: unknown name, bad weights.
     """
-    import model_zoo
 
     if weights is None and name is None:
         raise BenchmarkError("give a model name, weights, or both")
@@ -304,7 +309,6 @@ def load_model(name: str | None, weights: str | None, **kwargs: Any) -> Any:
 
 
 def _submission_of_model(model: Any, weights: str | None, input_size: Any) -> dict[str, Any]:
-    import model_zoo
 
     name = getattr(model, "model_name", None) or type(model).__name__
     entry: dict[str, Any] = {
@@ -361,7 +365,6 @@ def evaluate_model(
         SubmissionError: empty split, unknown config/split.
         ModelError: the model rejects the inputs.
     """
-    from tqdm import tqdm
 
     if batch_size < 1:
         raise BenchmarkError(f"batch size must be at least 1, got {batch_size}")
@@ -443,7 +446,6 @@ def evaluate_model(
 def _device_name(dev: torch.device) -> str:
     if dev.type == "cuda":
         return f"cuda ({torch.cuda.get_device_name(dev)})"
-    import platform
 
     return f"cpu ({platform.processor() or platform.machine()})"
 
@@ -460,7 +462,6 @@ def _frame_record(batch: Mapping[str, Any], i: int, c: Confusion) -> dict[str, A
 
 
 def _write_mask(root: Path, sequence: str, timestamp_ns: int, pred: Tensor) -> None:
-    import cv2
 
     folder = root / sequence
     folder.mkdir(parents=True, exist_ok=True)
@@ -519,10 +520,6 @@ def evaluate_predictions(
             are not in the split (another split's predictions?); a mask of the
             wrong size or that does not decode as a mask.
     """
-    from tqdm import tqdm
-
-    from tomd_datasets.errors import AnnotationError
-    from tomd_datasets.labels import load_mask
 
     root = Path(pred_dir)
     if not root.is_dir():

@@ -45,7 +45,7 @@ _LOW, _HIGH = 100.0, 10_000.0
 
 def _plt() -> Any:
     try:
-        import matplotlib
+        import matplotlib  # heavy: matplotlib, only when a figure is drawn
     except ImportError as err:
         raise BenchmarkError(
             "figures need matplotlib: pip install 'tomd-datasets[models]' (or matplotlib)"
