@@ -8,6 +8,10 @@
   low / medium / high bands.
 * :func:`iou_vs_lux`: per-frame IoU against the frame's lux for each submission
   (per-frame values are for looking only; the metric pools pixels).
+* :func:`camera_lux_views`: one synthetic view at 5, 50, 500, 5 000 and 50 000 lx
+  through the ZED X camera model (exposure, gain, noise, ISP, blur, glare).
+* :func:`camera_snr`: the camera model's image SNR against lux (grey card), as
+  recorded (after the ISP's denoising) and as the sensor gives it.
 
 matplotlib is imported when a function is called, never at import time.
 
@@ -29,6 +33,9 @@ from ._errors import BenchmarkError
 __all__ = [
     "GT_RGB",
     "PRED_RGB",
+    "VIEW_LUX",
+    "camera_lux_views",
+    "camera_snr",
     "iou_vs_lux",
     "lidar_overlay",
     "lux_over_time",
@@ -41,6 +48,8 @@ GT_RGB = (0, 200, 0)
 #: Prediction colour.
 PRED_RGB = (230, 0, 0)
 _LOW, _HIGH = 100.0, 10_000.0
+#: The light levels of :func:`camera_lux_views` (lux at the robot's meter).
+VIEW_LUX = (5.0, 50.0, 500.0, 5_000.0, 50_000.0)
 
 
 def _plt() -> Any:
@@ -226,4 +235,59 @@ def iou_vs_lux(path: str | Path, results: Sequence[Mapping[str, Any]]) -> Path:
     ax.set_ylabel("per-frame IoU (%)")
     ax.legend(fontsize=7)
     ax.set_title("IoU against lux (dashed: 100 lx and 10 klx)", fontsize=9)
+    return _save(fig, path)
+
+
+def camera_lux_views(
+    path: str | Path,
+    *,
+    lux: Sequence[float] = VIEW_LUX,
+    size: tuple[int, int] = (320, 180),
+    seed: int = 0,
+    time_s: float = 3.0,
+) -> Path:
+    """One synthetic view rendered at each ``lux`` (the sunny sequence's light, scaled).
+
+    Each panel is titled with the lux, exposure time and total gain the
+    auto-exposure chose; the LiDAR would see the same scene at every level.
+    """
+    from dataclasses import replace
+
+    from tomd_datasets.synth.world import SynthConfig, sequence_world
+
+    cfg = replace(SynthConfig(seed=seed), sequences=1, image_size=size).validated()
+    world = sequence_world(cfg, 0)
+    t = cfg.start_time_ns + round(time_s * 1e9)
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(lux), figsize=(3.2 * len(lux), 2.3), squeeze=False)
+    for ax, lx in zip(axes[0], lux, strict=True):
+        r = world.at_lux(t, lx).render(t)
+        ax.imshow(r.rgb)
+        ax.set_title(f"{lx:g} lx: {r.exposure * 1e3:.1f} ms, gain {r.gain:.1f}×", fontsize=9)
+        ax.set_axis_off()
+    fig.suptitle("The ZED X camera model: one view under falling light", fontsize=10)
+    return _save(fig, path)
+
+
+def camera_snr(
+    path: str | Path, *, lux: Sequence[float] | None = None, albedo: float = 0.18
+) -> Path:
+    """Image SNR of a grey card (``albedo``) against lux through the camera model."""
+    from tomd_datasets.synth._camera import flat_patch_snr
+    from tomd_datasets.synth.world import ZED_X
+
+    levels = np.asarray(lux if lux is not None else np.logspace(-0.5, 5, 23), np.float64)
+    rec = [flat_patch_snr(float(v), ZED_X, albedo=albedo)[0] for v in levels]
+    raw = [flat_patch_snr(float(v), ZED_X, albedo=albedo, isp_denoise=False)[0] for v in levels]
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    ax.axvspan(levels.min(), _LOW, color="tab:blue", alpha=0.08, label="low < 100 lx")
+    ax.axvspan(_HIGH, levels.max(), color="tab:orange", alpha=0.08, label="high > 10 klx")
+    ax.plot(levels, 20 * np.log10(np.maximum(raw, 1e-3)), "o-", ms=3, label="sensor (before ISP)")
+    ax.plot(levels, 20 * np.log10(np.maximum(rec, 1e-3)), "s-", ms=3, label="recorded (after ISP)")
+    ax.set_xscale("log")
+    ax.set_xlabel("illuminance at the lux meter (lx)")
+    ax.set_ylabel("image SNR (dB), 18 % grey card")
+    ax.legend(fontsize=8)
+    ax.grid(True, which="both", alpha=0.3)
     return _save(fig, path)

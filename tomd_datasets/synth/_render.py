@@ -3,8 +3,8 @@
 Both sensors cast rays into one :class:`Scene` (terrain + primitives) through
 :meth:`Scene.cast`, so the camera's depth and the LiDAR's ranges are the same
 geometry. Cameras then shade (sun with canopy shadows, sky light, a little
-specular sheen), expose with an auto-exposure that cannot fully follow the
-light, add sensor noise and encode sRGB; the LiDAR ignores illumination.
+specular sheen) into radiance (cd/m²), which :mod:`._camera` exposes, blurs,
+samples, amplifies and develops as the ZED X would; the LiDAR ignores illumination.
 
 Pixel convention: the calibration's K is one-based, so the ray through the
 0-based pixel (u, v) is ``K⁻¹ [u+1, v+1, 1]``; projecting its hit point with
@@ -13,7 +13,6 @@ Pixel convention: the calibration's K is one-based, so the ray through the
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -430,77 +429,6 @@ def _tangent_range(x: F64, z: F64, r: F64, f: float, c0: float, n: int) -> tuple
     hi = np.where(inside, n, np.clip(hi, 0, n))
     hi = np.where(visible | inside, hi, lo)
     return lo.astype(np.int64), hi.astype(np.int64)
-
-
-@dataclass(frozen=True)
-class Exposure:
-    """A camera's exposure for one frame.
-
-    Attributes:
-        scale: linear pixel value per unit radiance (lux/π).
-        gain: analogue gain (1 at base ISO); noise grows with it.
-        scene_luminance: the log-average luminance the auto-exposure metered.
-    """
-
-    scale: float
-    gain: float
-    scene_luminance: float
-
-
-#: Auto-exposure: the target luminance maps to mid-grey at ``_AE_REF``; the
-#: loop compensates only ``_AE_GAMMA`` of a change in light (so bright scenes
-#: come out brighter, dark ones darker) and is bounded by the shortest exposure
-#: at base gain and the longest exposure at maximum gain.
-_AE_REF = 150.0
-_AE_KEY = 0.18
-_AE_GAMMA = 0.8
-_EXPO_MIN = 8.0e-5
-_EXPO_MAX = 0.03
-_EXPO_BASE_MAX = 2.5e-3  # longest exposure at base gain; beyond, gain rises
-_FULL_WELL = 9000.0  # electrons at full scale (base gain)
-_READ_NOISE = 2.5  # electrons
-
-
-def auto_exposure(luminance: F32) -> Exposure:
-    """The exposure chosen for an image of scene ``luminance`` (lux/π units)."""
-    lum = np.asarray(luminance, np.float64)
-    la = float(np.exp(np.mean(np.log(np.maximum(lum, 1e-3)))))
-    ideal = _AE_KEY / max(la, 1e-6)
-    ref = _AE_KEY / _AE_REF
-    scale = float(np.clip(ref * (ideal / ref) ** _AE_GAMMA, _EXPO_MIN, _EXPO_MAX))
-    gain = max(1.0, scale / _EXPO_BASE_MAX)
-    return Exposure(scale=scale, gain=gain, scene_luminance=la)
-
-
-def develop(
-    radiance: F32, expo: Exposure, vignette: F32, rng: np.random.Generator | None
-) -> npt.NDArray[np.uint8]:
-    """Radiance (H, W, 3) → 8-bit sRGB with shot and read noise.
-
-    Electrons = value · full-well / gain; shot noise is Poisson (Gaussian
-    approximation), read noise is added before the gain, so dim frames shot
-    at high gain are visibly grainy.
-    """
-    v = radiance * np.float32(expo.scale) * vignette[..., None]
-    if rng is not None:
-        per_e = np.float32(expo.gain / _FULL_WELL)  # value per electron
-        e = np.maximum(v, 0.0) / per_e
-        sigma = np.sqrt(e + np.float32(_READ_NOISE**2))
-        v = (e + sigma * rng.standard_normal(v.shape, dtype=np.float32)) * per_e
-    np.clip(v, 0.0, 1.0, out=v)
-    idx = (v * np.float32(_LUT_N - 1) + np.float32(0.5)).astype(np.intp)
-    return np.take(_srgb_lut(), idx)
-
-
-_LUT_N = 1 << 14
-
-
-@functools.cache
-def _srgb_lut() -> npt.NDArray[np.uint8]:
-    """Linear [0, 1] (14-bit) → 8-bit sRGB."""
-    v = np.linspace(0.0, 1.0, _LUT_N)
-    srgb = np.where(v <= 0.0031308, 12.92 * v, 1.055 * np.power(v, 1 / 2.4) - 0.055)
-    return np.round(srgb * 255.0).astype(np.uint8)
 
 
 # -- LiDAR -----------------------------------------------------------------------

@@ -24,6 +24,7 @@ sequences drive it reversed) and sensor noise depend on the sequence.
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import functools
 import math
@@ -37,19 +38,25 @@ import numpy.typing as npt
 from tomd_datasets.errors import ConfigError
 from tomd_datasets.rig import Calibration, default_calibration
 from tomd_datasets.sources.records import GnssFix, ImuReading, Twist
+from tomd_datasets.synth._camera import (
+    CameraModel,
+    Exposure,
+    auto_exposure,
+    develop,
+    fixed_pattern,
+    motion_kernel,
+    veiling_glare,
+)
 from tomd_datasets.synth._motion import GRAVITY, Pose, Trajectory, enu_to_geodetic, geodetic_to_enu
 from tomd_datasets.synth._noise import F32, F64, Grid, rng_for
 from tomd_datasets.synth._objects import Primitives, ShadowMaps, scatter, shadow_maps, sky_map
 from tomd_datasets.synth._render import (
     TRAIL,
     Camera,
-    Exposure,
     Hits,
     Lidar,
     Scene,
     SceneLight,
-    auto_exposure,
-    develop,
     lidar_fields,
 )
 from tomd_datasets.synth._terrain import Terrain, Trail, make_trail
@@ -57,6 +64,7 @@ from tomd_datasets.synth._terrain import Terrain, Trail, make_trail
 __all__ = [
     "GRAVITY",
     "STREAMS",
+    "ZED_X",
     "Event",
     "Lighting",
     "Pose",
@@ -77,6 +85,9 @@ STREAMS: tuple[str, ...] = ("lidar", "left", "right", "mask", "imu", "gnss", "lu
 _DEFAULT_START_NS = 1_718_359_200_000_000_000  # 2024-06-14T10:00:00Z
 _CAMERAS = ("left", "right")
 _LUX_MAX = 83_000.0  # the Yoctopuce Light V4's ceiling (lux)
+
+#: The rig's camera (one ZED X eye), as the synthetic world renders it.
+ZED_X = CameraModel()
 
 
 @dataclass(frozen=True)
@@ -101,7 +112,8 @@ class SynthConfig:
         lidar_vfov_deg: vertical field of view, beams spread evenly over it (deg).
         camera_offset_ms: the camera frames' deterministic offset from the LiDAR
             clock is drawn within ±this (ms, at most 10).
-        camera_noise: add shot/read noise to images (off only for tests).
+        camera_noise: simulate the camera's noise, fixed patterns and ISP
+            denoising (:mod:`._camera`); off only for tests.
         trail_width_m: mean trail width (m).
         trail_depth_m: mean depth the trail is worn below the grass (m).
         terrain_resolution_m: spacing of the fine terrain grid (m).
@@ -482,6 +494,7 @@ class TrailWorld:
         index: sequence index (0-based).
         lighting: override the sequence's lighting (same geometry and drive),
             e.g. to compare sensors under different light.
+        camera: the camera model (default :data:`ZED_X`).
 
     Attributes:
         calibration: the default rig scaled to ``cfg.image_size``.
@@ -489,7 +502,14 @@ class TrailWorld:
         reverse: whether this run drives the route backwards.
     """
 
-    def __init__(self, cfg: SynthConfig, index: int, *, lighting: Lighting | None = None) -> None:
+    def __init__(
+        self,
+        cfg: SynthConfig,
+        index: int,
+        *,
+        lighting: Lighting | None = None,
+        camera: CameraModel | None = None,
+    ) -> None:
         cfg = cfg.validated()
         if not isinstance(index, (int, np.integer)) or isinstance(index, bool) or index < 0:
             raise ConfigError(f"sequence index must be a non-negative integer, got {index!r}")
@@ -517,6 +537,7 @@ class TrailWorld:
             route_length=self._geo.s_end,
         )
         self.lighting = lighting if lighting is not None else lighting_for(cfg.seed, self.index)
+        self.camera = camera if camera is not None else ZED_X
         sd = self.lighting.sun_dir
         self._shadow = _shadows(self._geo, cfg.seed, (float(sd[0]), float(sd[1]), float(sd[2])))
         self.calibration: Calibration = default_calibration().scaled(*cfg.image_size)
@@ -525,7 +546,20 @@ class TrailWorld:
 
     def with_lighting(self, lighting: Lighting) -> TrailWorld:
         """The same world and drive under other light."""
-        return TrailWorld(self.cfg, self.index, lighting=lighting)
+        return TrailWorld(self.cfg, self.index, lighting=lighting, camera=self.camera)
+
+    def at_lux(self, t_ns: int, lux: float) -> TrailWorld:
+        """The same world under this sequence's light scaled so the lux meter reads ``lux`` at ``t_ns``."""
+        now = self.lux_at(t_ns)
+        if not lux > 0 or now <= 0:
+            raise ConfigError(f"cannot scale the light to {lux!r} lx (the meter reads {now} lx)")
+        f = lux / now
+        lit = dataclasses.replace(
+            self.lighting,
+            direct_lux=self.lighting.direct_lux * f,
+            diffuse_lux=self.lighting.diffuse_lux * f,
+        )
+        return self.with_lighting(lit)
 
     # -- time and pose ----------------------------------------------------------
     def _tau(self, t_ns: int) -> float:
@@ -614,19 +648,70 @@ class TrailWorld:
         if miss.size:
             rad[miss] = scene.sky(flat_d[miss], light)
         rad = rad.reshape(hgt, wid, 3)
+        model = self.camera
         # Meter on the lower two thirds, as the ZED's auto-exposure region does.
         lum = rad[hgt // 3 :: 2, ::2] @ np.array([0.2126, 0.7152, 0.0722], np.float32)
-        expo: Exposure = auto_exposure(lum)
-        noise = (
-            rng_for(self.cfg.seed, f"seq/noise/{cam.which}", self.index, int(t_ns))
-            if self.cfg.camera_noise
-            else None
+        expo: Exposure = auto_exposure(lum, model)
+        noisy = self.cfg.camera_noise
+        rgb = develop(
+            rad,
+            expo,
+            model,
+            vignette=cam.vignette,
+            pattern=fixed_pattern(self.cfg.seed, cam.which, (wid, hgt), model) if noisy else None,
+            rng=(
+                rng_for(self.cfg.seed, f"seq/noise/{cam.which}", self.index, int(t_ns))
+                if noisy
+                else None
+            ),
+            veil_cd_m2=self._veil(t_ns, cam, origin, light, float(lum.mean())),
+            blur=self._motion_blur(t_ns, cam, expo.time_s) if model.vibration_blur else None,
         )
-        rgb = develop(rad, expo, cam.vignette, noise)
         depth = np.where(np.isfinite(hits.t), hits.t, 0.0).astype(np.float32)
         return RenderResult(
-            rgb=rgb, depth=depth, mask=hits.kind == TRAIL, exposure=expo.scale, gain=expo.gain
+            rgb=rgb, depth=depth, mask=hits.kind == TRAIL, exposure=expo.time_s, gain=expo.gain
         )
+
+    def _optical_axis(self, t_ns: int, cam: Camera) -> F64:
+        """The camera's viewing direction (world, unit) at ``t_ns``."""
+        axis: F64 = self.pose_at(t_ns).rotation @ (cam.R.T @ np.array([0.0, 0.0, 1.0]))
+        return axis
+
+    def _veil(
+        self, t_ns: int, cam: Camera, origin: F64, light: SceneLight, mean_lum: float
+    ) -> float:
+        """Veiling glare (cd/m²): lens flare of the view plus the sun's veil."""
+        sun_lux = 0.0
+        angle = 90.0
+        if light.direct_lux > 0:
+            s = np.asarray(light.sun_dir, np.float64)
+            cos_a = float(self._optical_axis(t_ns, cam) @ s)
+            if cos_a > 0:
+                p = origin.astype(np.float32)[None, :]
+                ground = self.height_at(p[:, 0], p[:, 1])
+                t_sun = float(self._shadow.sun_at(p, ground)[0])
+                sun_lux = light.direct_lux * t_sun * cos_a
+                angle = math.degrees(math.acos(min(cos_a, 1.0)))
+        return veiling_glare(mean_lum, sun_lux, angle, self.camera)
+
+    def _motion_blur(self, t_ns: int, cam: Camera, exposure_s: float) -> F32 | None:
+        """The line kernel of the image's motion during the exposure (global shutter).
+
+        A point 3 m ahead on the optical axis at mid-exposure, projected at the
+        exposure's start and end: rotation (turns, pitching and vibration over
+        the grass) dominates; the forward drive barely moves the centre.
+        """
+        half = round(exposure_s * 0.5e9)
+        p0, p1 = self.pose_at(t_ns - half), self.pose_at(t_ns + half)
+        mid = self.pose_at(t_ns)
+        centre = mid.to_world(cam.centre_body[None, :])[0]
+        target = centre + 3.0 * self._optical_axis(t_ns, cam)
+        k = self.calibration.K
+        uv = []
+        for pose in (p0, p1):
+            pc = cam.R @ pose.to_body(target[None, :])[0] + cam.t
+            uv.append((k[0, 0] * pc[0] / pc[2], k[1, 1] * pc[1] / pc[2]))
+        return motion_kernel(uv[1][0] - uv[0][0], uv[1][1] - uv[0][1])
 
     # -- LiDAR ------------------------------------------------------------------------
     def lidar_scan(self, t_ns: int) -> npt.NDArray[np.void]:

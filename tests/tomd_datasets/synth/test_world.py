@@ -17,6 +17,7 @@ from tomd_datasets.errors import ConfigError
 from tomd_datasets.rig import Calibration
 from tomd_datasets.sources.records import OUSTER_DTYPE, GnssFix, ImuReading, Twist
 from tomd_datasets.synth.world import (
+    ZED_X,
     STREAMS,
     Event,
     SynthConfig,
@@ -313,8 +314,10 @@ def test_lux_spans_bins_and_images_follow_it() -> None:
     assert lux[1][1] < 10_000
     assert lux[2][1] < 100
     bright, dusk = rend[0], rend[2]
-    assert dusk.rgb.mean() < 0.6 * bright.rgb.mean()
-    assert dusk.gain > bright.gain
+    # Dusk: the exposure is at the frame period and the gain far above the sun's.
+    assert dusk.exposure == pytest.approx(ZED_X.exposure_max_s)
+    assert bright.exposure < 0.1 * ZED_X.exposure_max_s
+    assert dusk.gain > 4 * bright.gain
     # Noise: the same frame twice differs only by its sensor noise; compare relative noise.
     w2 = sequence_world(cfg, 2)
     clean = TrailWorld(dataclasses.replace(cfg, camera_noise=False), 2).render(cfg.start_time_ns)
