@@ -549,7 +549,7 @@ class TrailWorld:
         return TrailWorld(self.cfg, self.index, lighting=lighting, camera=self.camera)
 
     def at_lux(self, t_ns: int, lux: float) -> TrailWorld:
-        """The same world under this sequence's light scaled so the lux meter reads ``lux`` at ``t_ns``."""
+        """This world under its light scaled so the lux meter reads ``lux`` at ``t_ns``."""
         now = self.lux_at(t_ns)
         if not lux > 0 or now <= 0:
             raise ConfigError(f"cannot scale the light to {lux!r} lx (the meter reads {now} lx)")

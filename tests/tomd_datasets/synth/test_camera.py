@@ -30,7 +30,8 @@ def _flat(cd_m2: float, rgb: tuple[float, float, float] = (1.0, 1.0, 1.0)) -> np
 def test_exposure_uses_time_then_analogue_then_digital_gain() -> None:
     bright = auto_exposure(np.full(10, 5000.0), CAM)
     assert CAM.exposure_min_s <= bright.time_s < CAM.exposure_max_s
-    assert bright.analog_gain == 1.0 and bright.digital_gain == 1.0
+    assert bright.analog_gain == 1.0
+    assert bright.digital_gain == 1.0
     dim = auto_exposure(np.full(10, 2.0), CAM)
     assert dim.time_s == pytest.approx(CAM.exposure_max_s)
     assert 1.0 < dim.analog_gain <= CAM.analog_gain_max
@@ -38,7 +39,8 @@ def test_exposure_uses_time_then_analogue_then_digital_gain() -> None:
     assert darker.analog_gain == pytest.approx(CAM.analog_gain_max)
     assert darker.digital_gain > 1.0
     dark = auto_exposure(np.full(10, 1e-3), CAM)
-    assert dark.underexposed and not darker.underexposed
+    assert dark.underexposed
+    assert not darker.underexposed
     assert dark.gain == pytest.approx(CAM.analog_gain_max * CAM.digital_gain_max)
 
 

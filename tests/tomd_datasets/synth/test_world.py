@@ -17,8 +17,8 @@ from tomd_datasets.errors import ConfigError
 from tomd_datasets.rig import Calibration
 from tomd_datasets.sources.records import OUSTER_DTYPE, GnssFix, ImuReading, Twist
 from tomd_datasets.synth.world import (
-    ZED_X,
     STREAMS,
+    ZED_X,
     Event,
     SynthConfig,
     TrailWorld,
