@@ -35,7 +35,7 @@ def test_exposure_uses_time_then_analogue_then_digital_gain() -> None:
     dim = auto_exposure(np.full(10, 2.0), CAM)
     assert dim.time_s == pytest.approx(CAM.exposure_max_s)
     assert 1.0 < dim.analog_gain <= CAM.analog_gain_max
-    darker = auto_exposure(np.full(10, 0.3), CAM)
+    darker = auto_exposure(np.full(10, 1.0), CAM)
     assert darker.analog_gain == pytest.approx(CAM.analog_gain_max)
     assert darker.digital_gain > 1.0
     dark = auto_exposure(np.full(10, 1e-3), CAM)
@@ -88,7 +88,8 @@ def test_snr_falls_with_light_and_the_sensor_runs_out_of_gain() -> None:
 
 
 def test_block_averaging_lowers_noise_of_small_images() -> None:
-    small = flat_patch_snr(10.0, CAM, size=(320, 180), isp_denoise=False)[0]
+    resized = dataclasses.replace(CAM, noise_block_px=None)  # the full frame, resized
+    small = flat_patch_snr(10.0, resized, size=(320, 180), isp_denoise=False)[0]
     full_res_noise = dataclasses.replace(CAM, noise_block_px=1.0)
     native = flat_patch_snr(10.0, full_res_noise, size=(320, 180), isp_denoise=False)[0]
     assert small > 2.5 * native
@@ -109,7 +110,8 @@ def test_isp_denoise_wipes_low_contrast_texture_at_high_gain() -> None:
         return float(np.corrcoef(g, tex[0, 4:-4, 0])[0, 1])
 
     assert contrast(500.0, True) > 0.9  # bright: the texture survives the ISP
-    assert contrast(0.05, True) < contrast(0.05, False) - 0.1
+    assert contrast(1.0, False) > 0.8  # dim: visible through the noise before the ISP...
+    assert contrast(1.0, True) < contrast(1.0, False) - 0.3  # ...and mostly gone after it
 
 
 def test_highlights_clip_and_lose_colour() -> None:
@@ -121,9 +123,10 @@ def test_highlights_clip_and_lose_colour() -> None:
 
 
 def test_fixed_pattern_is_fixed_per_camera() -> None:
-    a = fixed_pattern(0, "left", (64, 36), CAM)
-    b = fixed_pattern(0, "left", (64, 36), CAM)
-    c = fixed_pattern(0, "right", (64, 36), CAM)
+    cam = dataclasses.replace(CAM, noise_block_px=None)
+    a = fixed_pattern(0, "left", (64, 36), cam)
+    b = fixed_pattern(0, "left", (64, 36), cam)
+    c = fixed_pattern(0, "right", (64, 36), cam)
     assert a is b
     assert not np.array_equal(a.prnu, c.prnu)
     assert 0.5 * CAM.prnu / 30 < float(a.prnu.std()) < 2 * CAM.prnu / 30  # block of 30×30
