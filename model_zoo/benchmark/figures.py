@@ -22,11 +22,15 @@ install hint) or the inputs have the wrong shape.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+
+from tomd_datasets.synth._camera import flat_patch_snr
+from tomd_datasets.synth.world import ZED_X, SynthConfig, sequence_world
 
 from ._errors import BenchmarkError
 
@@ -251,10 +255,6 @@ def camera_lux_views(
     Each panel is titled with the lux, exposure time and total gain the
     auto-exposure chose; the LiDAR would see the same scene at every level.
     """
-    from dataclasses import replace
-
-    from tomd_datasets.synth.world import SynthConfig, sequence_world
-
     cfg = replace(SynthConfig(seed=seed), sequences=1, image_size=size).validated()
     world = sequence_world(cfg, 0)
     t = cfg.start_time_ns + round(time_s * 1e9)
@@ -273,9 +273,6 @@ def camera_snr(
     path: str | Path, *, lux: Sequence[float] | None = None, albedo: float = 0.18
 ) -> Path:
     """Image SNR of a grey card (``albedo``) against lux through the camera model."""
-    from tomd_datasets.synth._camera import flat_patch_snr
-    from tomd_datasets.synth.world import ZED_X
-
     levels = np.asarray(lux if lux is not None else np.logspace(-0.5, 5, 23), np.float64)
     rec = [flat_patch_snr(float(v), ZED_X, albedo=albedo)[0] for v in levels]
     raw = [flat_patch_snr(float(v), ZED_X, albedo=albedo, isp_denoise=False)[0] for v in levels]
