@@ -17,7 +17,7 @@ Table IV, and the OFF-Net baseline, behind one registry and one interface::
 Inputs are raw (uint8/[0, 1] colour, depth in metres, K in pixels); every model
 normalises its own inputs (``model.preprocess``). Names are imported on first
 use: ``import model_zoo`` (and the ``tomd`` command, which lives in
-``model_zoo.benchmark.cli``) imports no torch; the first model name used does,
+``model_zoo.cli``) imports no torch; the first model name used does,
 and building a DMF model imports timm.
 """
 

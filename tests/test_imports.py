@@ -8,8 +8,8 @@ function-local import hides a cycle from Python at import time, not from this.
 
 The order the README states, bottom to top: ``tomd_datasets`` (errors, sources,
 frames, geometry, labels, dataset, cli) → ``model_zoo`` (errors, models, hub) →
-``model_zoo.benchmark`` (train, evaluate, leaderboard, the demo and the ``tomd``
-command, which puts both packages' verbs together).
+``model_zoo.benchmark`` (train, evaluate, leaderboard) → ``model_zoo.demo`` and
+``model_zoo.cli`` (the ``tomd`` command, which puts both packages' verbs together).
 """
 
 from __future__ import annotations
@@ -204,7 +204,7 @@ def _upward(graph: Graph) -> list[str]:
 def graph() -> dict[str, set[str]]:
     g = import_graph()
     assert "tomd_datasets.sources.rosbag" in g
-    assert "model_zoo.benchmark.cli" in g
+    assert "model_zoo.cli" in g
     return g
 
 
@@ -217,12 +217,18 @@ def test_the_data_package_never_imports_the_model_zoo(graph):
     assert _upward(graph) == []
 
 
-def test_the_zoo_core_does_not_import_its_benchmark(graph):
-    up = sorted(
-        f"{a} -> {b}"
-        for a, deps in graph.items()
-        if a.startswith("model_zoo") and not a.startswith("model_zoo.benchmark")
-        for b in deps
-        if b.startswith("model_zoo.benchmark")
-    )
+TOP = {"model_zoo.cli", "model_zoo.demo"}  # the tomd command and the demo: on top of all
+
+
+def _layer(module: str) -> int:
+    if module.split(".")[0] == "tomd_datasets":
+        return 0
+    if module in TOP:
+        return 3
+    return 2 if module.startswith("model_zoo.benchmark") else 1
+
+
+def test_the_zoo_layers_point_down(graph):
+    """data (0) <- zoo core (1) <- benchmark (2) <- cli and demo (3): no edge goes up."""
+    up = sorted(f"{a} -> {b}" for a, deps in graph.items() for b in deps if _layer(b) > _layer(a))
     assert up == []

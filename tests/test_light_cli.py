@@ -17,7 +17,7 @@ HEAVY = ("torch", "timm")
 
 _RUN = """
 import json, sys
-from model_zoo.benchmark.cli import main
+from model_zoo.cli import main
 try:
     code = main(json.loads(sys.argv[1]))
 except SystemExit as exit_:

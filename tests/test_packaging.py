@@ -44,7 +44,7 @@ def test_loading_script_is_mapped_and_declarative():
 
 def test_console_script_and_citation():
     proj = _pyproject()["project"]
-    assert proj["scripts"]["tomd"] == "model_zoo.benchmark.cli:main"
+    assert proj["scripts"]["tomd"] == "model_zoo.cli:main"
     cff = (ROOT / "CITATION.cff").read_text()
     assert "TOMD: A Trail-based Off-road Multimodal Dataset" in cff
     assert "Breckon" in cff

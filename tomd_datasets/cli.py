@@ -5,7 +5,7 @@ Every verb explains itself with ``tomd VERB --help``. Errors the program expects
 (bad input, a damaged bag, a missing stream) print one line and exit with 2;
 anything else is a bug and keeps its traceback.
 
-The ``tomd`` command itself is :func:`model_zoo.benchmark.cli.main`, which adds
+The ``tomd`` command itself is :func:`model_zoo.cli.main`, which adds
 the model verbs and the demo to these; :func:`main` here runs the data verbs
 alone. Building the parser imports nothing heavy (no numpy, torch or datasets):
 each verb imports what it needs when it runs.

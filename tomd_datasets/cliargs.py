@@ -1,7 +1,7 @@
 """Argument types and options shared by the verbs of ``tomd``, in both packages.
 
 The data verbs (:mod:`tomd_datasets.cli`, :mod:`tomd_datasets.dataset.cli`) and
-the model verbs (:mod:`model_zoo.benchmark.cli`) parse sizes and topic maps the
+the model verbs (:mod:`model_zoo.cli`) parse sizes and topic maps the
 same way; this module sits below all of them.
 """
 

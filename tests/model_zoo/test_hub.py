@@ -171,7 +171,7 @@ def test_wrong_shapes_missing_and_extra_tensors_are_named(saved, tmp_path: Path)
     config = json.loads((narrow / "config.json").read_text())
     config["reduced_channels"] = 8
     (narrow / "config.json").write_text(json.dumps(config))
-    with pytest.raises(PretrainedError, match=r"wrong shape: head\.bottleneck\.0\.weight"):
+    with pytest.raises(PretrainedError, match=r"wrong shape: head\.bottleneck\.conv\.weight"):
         model_zoo.from_pretrained(narrow)
 
     tampered = tmp_path / "tampered"

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from model_zoo.benchmark.cli import main
+from model_zoo.cli import main
 
 VERBS = [
     "demo",

@@ -12,7 +12,7 @@ pytest.importorskip("matplotlib")
 
 @pytest.mark.slow
 def test_demo_small(tmp_path, capsys):
-    from model_zoo.benchmark.cli import main
+    from model_zoo.cli import main
 
     out = tmp_path / "demo"
     argv = [

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from model_zoo.benchmark import demo
+from model_zoo import demo
 from model_zoo.errors import require_models_extra
 from tomd_datasets import cli as data_cli
 from tomd_datasets.cliargs import size
