@@ -198,7 +198,7 @@ def test_torchrun_two_processes(tiny_repo, tmp_path):
         "--nproc_per_node",
         "2",
         "-m",
-        "tomd_datasets.cli",
+        "model_zoo.cli",
         "train",
         MODEL,
         str(tiny_repo),
