@@ -57,7 +57,7 @@ DEFAULT_WORK = HERE / "out" / "study_low_lux"
 
 
 def _settings(args: argparse.Namespace) -> dict[str, Any]:
-    from tomd_datasets.synth.world import ZED_X
+    from tomd_datasets.synth import world
 
     return {
         "world": {
@@ -73,7 +73,7 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
             "lr": 0.01,
             "tiny": True,
         },
-        "camera": _jsonable(dataclasses.asdict(ZED_X)),
+        "camera": _jsonable(dataclasses.asdict(world.ZED_X)),
     }
 
 
@@ -152,6 +152,22 @@ def _shuffle_input2(model: Any) -> None:
     model.forward_features = shuffled
 
 
+def _override_camera(pairs: list[str]) -> None:
+    """Replace the synthetic world's camera by ZED_X with ``FIELD=VALUE`` overrides."""
+    import tomd_datasets.synth.world as world
+
+    changes: dict[str, Any] = {}
+    fields = {f.name: f for f in dataclasses.fields(world.ZED_X)}
+    for pair in pairs:
+        name, _, value = pair.partition("=")
+        if name not in fields:
+            raise SystemExit(f"--camera {pair}: no field {name!r}; fields: {', '.join(fields)}")
+        changes[name] = None if value.lower() == "none" else json.loads(value)
+    if changes:
+        # The synth's worker processes fork from this one, so they see the new camera.
+        world.ZED_X = dataclasses.replace(world.ZED_X, **changes)
+
+
 def _load(path: Path) -> dict[str, Any]:
     if path.is_file():
         data: dict[str, Any] = json.loads(path.read_text())
@@ -219,16 +235,30 @@ def main() -> int:
     ap.add_argument("--size", default="160x96", help="training resolution WxH (as the demo)")
     ap.add_argument("--results", type=Path, default=DEFAULT_RESULTS, help="results JSON")
     ap.add_argument("--work", type=Path, default=DEFAULT_WORK, help="world and runs live here")
+    ap.add_argument(
+        "--camera",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a field of the camera model (calibration runs; recorded in the results)",
+    )
+    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     ap.add_argument("--fresh", action="store_true", help="discard results made with other settings")
     ap.add_argument("--table", action="store_true", help="print the table of --results and stop")
     args = ap.parse_args()
 
     import datasets
+    import torch
 
     from model_zoo import list_models
     from model_zoo.benchmark import TrainConfig, train
 
     datasets.disable_progress_bars()
+    if args.threads:
+        # On a shared machine, OpenMP threads spin-waiting for a busy core can
+        # make each step tens of times slower: one thread per process is faster.
+        torch.set_num_threads(args.threads)
+    _override_camera(args.camera)
     data = _load(args.results)
     if args.table:
         print(table(data))
@@ -267,11 +297,13 @@ def main() -> int:
             if key in runs:
                 continue
             t1 = time.perf_counter()
+            out = args.work / "runs" / f"{name}-{seed}"
             run = train(
                 TrainConfig(
                     model=name,
                     data=str(repo),
-                    out=args.work / "runs" / f"{name}-{seed}",
+                    out=out,
+                    resume=(out / "checkpoints" / "last.pt").is_file(),
                     size=(w, h),
                     tiny=True,
                     epochs=args.epochs,
