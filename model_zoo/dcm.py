@@ -36,12 +36,20 @@ Architecture (TOMD paper, section IV-A; DMNet, He et al., ICCV 2019)::
   reference implementation.
 * **Which F is concatenated**: F1, the features the filters are applied to
   (DMNet concatenates the map its DCMs filter). In cross/mixed fusion F1 is
-  the RGB stream and F2 (depth or rgD) only shapes the filters.
+  the RGB stream and F2 (depth or rgD) only shapes the filters. The paper
+  leaves open whether F2 joins too; ``concat_f2=True`` (the ``*_catf2``
+  registry entries) concatenates [F1, F2, O_1..O_7], as a diagnostic.
+* **ImageNet initialisation** (``backbone_pretrained`` or
+  :meth:`DynamicFusionNet.load_backbone_weights`): torchvision's ResNet-50
+  weights, ``timm/resnet50.tv_in1k``, the ones DRN-A-50 starts from (see
+  ``model_zoo._backbone``); ``backbone_init`` in config.json records where the
+  backbone started (``random``, ``imagenet:<repo>``, ``file:<sha256>``).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -50,6 +58,17 @@ from torch import Tensor, nn
 
 from tomd_datasets.errors import ModelError
 
+from ._backbone import (
+    RANDOM_INIT,
+    check_backbone_init,
+    classifier_prefixes,
+    fetch_imagenet_weights,
+    file_init,
+    imagenet_init,
+    imagenet_weights_id,
+    load_backbone_state,
+    read_state_dict,
+)
 from ._inputs import INPUTS
 from ._layers import ConvBNReLU, InputBatchNorm, split_batchnorms
 from ._registry import ModelSpec, register_architecture, register_model
@@ -171,6 +190,7 @@ class DynamicMultiscaleHead(nn.Module):
         bottleneck_channels: output channels of the 3×3 bottleneck.
         num_classes: output classes.
         dropout: channel dropout before the classifier.
+        concat_f2: also concatenate F2: [F1, F2, O_1..O_7] (default [F1, O_1..O_7]).
     """
 
     def __init__(
@@ -181,12 +201,14 @@ class DynamicMultiscaleHead(nn.Module):
         bottleneck_channels: int,
         num_classes: int,
         dropout: float,
+        *,
+        concat_f2: bool = False,
     ) -> None:
         super().__init__()
+        self.concat_f2 = concat_f2
         self.dcms = nn.ModuleList(DynamicConvModule(in_channels, channels, k) for k in kernel_sizes)
-        self.bottleneck = ConvBNReLU(
-            in_channels + len(kernel_sizes) * channels, bottleneck_channels, 3
-        )
+        concatenated = (2 if concat_f2 else 1) * in_channels + len(kernel_sizes) * channels
+        self.bottleneck = ConvBNReLU(concatenated, bottleneck_channels, 3)
         self.dropout = nn.Dropout2d(dropout)
         self.classifier = nn.Conv2d(bottleneck_channels, num_classes, 1)
         nn.init.normal_(self.classifier.weight, std=0.01)  # mmseg's conv_seg init
@@ -195,7 +217,8 @@ class DynamicMultiscaleHead(nn.Module):
 
     def forward(self, f1: Tensor, f2: Tensor) -> Tensor:
         """F1, F2 ``(B, c, h, w)`` → logits ``(B, num_classes, h, w)``."""
-        features = torch.cat([f1, *(dcm(f1, f2) for dcm in self.dcms)], dim=1)
+        kept = [f1, f2] if self.concat_f2 else [f1]
+        features = torch.cat([*kept, *(dcm(f1, f2) for dcm in self.dcms)], dim=1)
         logits: Tensor = self.classifier(self.dropout(self.bottleneck(features)))
         return logits
 
@@ -226,12 +249,19 @@ class DynamicFusionNet(HubModel):
         bottleneck_channels: width of the 3×3 bottleneck.
         dropout: dropout before the classifier.
         num_classes: output classes (2: non-traversable, traversable).
-        backbone_pretrained: load timm's ImageNet weights into the backbone
-            (downloads; never needed when loading saved weights).
+        backbone_pretrained: start the backbone from ImageNet weights through
+            the Hub (``timm/resnet50.tv_in1k`` for ``resnet50``; downloads once,
+            then the cache; never needed when loading saved weights). See
+            :meth:`load_backbone_weights`.
         backbone_norm: ``per_input`` (default): shared convolutions, one set of
             batch-norm layers per input when the two inputs differ; ``shared``:
             one set for both (see the module docstring for why not).
         max_depth_m: depth clip/scale used by ``preprocess``, metres.
+        concat_f2: concatenate F2 beside F1 and the O_k before the bottleneck
+            (a diagnostic; the paper's reading is ``False``).
+        backbone_init: where the backbone's weights started, recorded in
+            config.json (``random``, ``imagenet:<repo>``, ``file:<sha256>``);
+            a record only, it loads nothing (:meth:`load_backbone_weights` sets it).
         model_name: registry name, recorded in config.json.
 
     Forward:
@@ -254,6 +284,8 @@ class DynamicFusionNet(HubModel):
         backbone_pretrained: bool = False,
         backbone_norm: str = "per_input",
         max_depth_m: float = 100.0,
+        concat_f2: bool = False,
+        backbone_init: str = RANDOM_INIT,
         model_name: str | None = None,
     ) -> None:
         super().__init__()
@@ -275,14 +307,18 @@ class DynamicFusionNet(HubModel):
         self.backbone_pretrained = backbone_pretrained
         self.backbone_norm = backbone_norm
         self.max_depth_m = max_depth_m
+        self.concat_f2 = concat_f2
+        self.backbone_init = check_backbone_init(backbone_init)
         self.model_name = model_name
 
         import timm  # deferred: importing model_zoo must stay light
 
         try:
+            # ImageNet weights are loaded below, by load_backbone_weights: timm's
+            # pretrained=True would take timm's default tag, not torchvision's.
             backbone_net: Any = timm.create_model(
                 backbone,
-                pretrained=backbone_pretrained,
+                pretrained=False,
                 features_only=True,
                 out_indices=(-1,),
                 output_stride=output_stride,
@@ -305,7 +341,46 @@ class DynamicFusionNet(HubModel):
             bottleneck_channels,
             num_classes,
             dropout,
+            concat_f2=concat_f2,
         )
+        if backbone_pretrained:
+            self.load_backbone_weights()
+
+    def load_backbone_weights(self, path: str | Path | None = None) -> str:
+        """Initialise the shared backbone from ImageNet weights, strictly.
+
+        Every batch-norm copy of a per-input backbone gets the file's values.
+        Only the backbone changes (adapters and head keep their weights).
+
+        Args:
+            path: a local weight file (safetensors, or a torch ``.pth``/``.bin``
+                state dict of the plain timm model; its classifier is ignored);
+                ``None``: the Hub's weights for this backbone
+                (:func:`model_zoo._backbone.imagenet_weights_id`), through the
+                huggingface_hub cache.
+
+        Returns:
+            The new ``backbone_init`` record (``imagenet:<repo>`` or ``file:<sha256>``).
+
+        Raises:
+            BackboneWeightsNotFoundError: no such file, or the Hub weights are
+                not cached and cannot be downloaded (the message says how to
+                supply them).
+            BackboneWeightsError: an unreadable file, or tensors that do not fit
+                (named in the message).
+        """
+        if path is None:
+            label = imagenet_weights_id(self.backbone_name)
+            source = fetch_imagenet_weights(label)
+        else:
+            source = Path(path)
+            label = str(source)
+        state = read_state_dict(source)
+        load_backbone_state(
+            self.backbone, state, label, ignore=classifier_prefixes(self.backbone_name)
+        )
+        self.backbone_init = imagenet_init(label) if path is None else file_init(source)
+        return self.backbone_init
 
     def get_config(self) -> dict[str, Any]:
         return {
@@ -321,6 +396,8 @@ class DynamicFusionNet(HubModel):
             "backbone_pretrained": self.backbone_pretrained,
             "backbone_norm": self.backbone_norm,
             "max_depth_m": self.max_depth_m,
+            "concat_f2": self.concat_f2,
+            "backbone_init": self.backbone_init,
             "model_name": self.model_name,
         }
 
@@ -440,10 +517,19 @@ _TABLE_IV: dict[tuple[str, str], dict[str, dict[str, float]]] = {
 }
 
 
-def _cfg(fusion: str, short1: str, short2: str) -> ModelSpec:
-    name = f"dmf_{fusion}_{short1}_{short2}"
+def _cfg(fusion: str, short1: str, short2: str, *, concat_f2: bool = False) -> ModelSpec:
+    name = f"dmf_{fusion}_{short1}_{short2}" + ("_catf2" if concat_f2 else "")
     key1, key2 = _SHORT[short1], _SHORT[short2]
     pair = f"{_LABEL[short1]}/{_LABEL[short2]}"
+    description = (
+        f"Dynamic multiscale fusion network, {fusion} fusion, Input 1 / Input 2 = {pair} "
+        "(TOMD paper, Table IV)."
+    )
+    if concat_f2:
+        # the other reading of the paper's concatenation; no paper figures belong to it
+        description = (
+            description[:-1] + ", with F2 concatenated too (diagnostic, not in the paper)."
+        )
     return ModelSpec(
         name=name,
         family="dmf",
@@ -451,13 +537,10 @@ def _cfg(fusion: str, short1: str, short2: str) -> ModelSpec:
         inputs=(key1,) if key1 == key2 else (key1, key2),
         input1=key1,
         input2=key2,
-        description=(
-            f"Dynamic multiscale fusion network, {fusion} fusion, Input 1 / Input 2 = {pair} "
-            "(TOMD paper, Table IV)."
-        ),
-        kwargs=_PAPER_KWARGS,
+        description=description,
+        kwargs={**_PAPER_KWARGS, "concat_f2": True} if concat_f2 else _PAPER_KWARGS,
         tiny_kwargs=_TINY_KWARGS,
-        paper=_TABLE_IV[(short1, short2)],
+        paper={} if concat_f2 else _TABLE_IV[(short1, short2)],
     )
 
 
@@ -473,6 +556,8 @@ default_cfgs: dict[str, ModelSpec] = {
         _cfg("cross", "rgb", "dd"),
         _cfg("mixed", "rgb", "rgds"),
         _cfg("mixed", "rgb", "rgdd"),
+        _cfg("cross", "rgb", "dd", concat_f2=True),
+        _cfg("mixed", "rgb", "rgdd", concat_f2=True),
     )
 }
 
@@ -531,3 +616,15 @@ def dmf_mixed_rgb_rgds(**kwargs: Any) -> DynamicFusionNet:
 def dmf_mixed_rgb_rgdd(**kwargs: Any) -> DynamicFusionNet:
     """Mixed fusion: RGB / rgD_d, the paper's best configuration."""
     return _create("dmf_mixed_rgb_rgdd", **kwargs)
+
+
+@register_model(default_cfgs["dmf_cross_rgb_dd_catf2"])
+def dmf_cross_rgb_dd_catf2(**kwargs: Any) -> DynamicFusionNet:
+    """Cross fusion RGB / dense depth, concatenating [F1, F2, O_k] (diagnostic)."""
+    return _create("dmf_cross_rgb_dd_catf2", **kwargs)
+
+
+@register_model(default_cfgs["dmf_mixed_rgb_rgdd_catf2"])
+def dmf_mixed_rgb_rgdd_catf2(**kwargs: Any) -> DynamicFusionNet:
+    """Mixed fusion RGB / rgD_d, concatenating [F1, F2, O_k] (diagnostic)."""
+    return _create("dmf_mixed_rgb_rgdd_catf2", **kwargs)
