@@ -23,6 +23,9 @@ No code of the original is used; this follows the published architecture:
   giving token maps x and y; a gate a = σ(Linear(x + y)) (per token and
   channel) mixes them into one stream, x·(1 + a) + y·(2 − a), which stages
   2–4 process.
+* **Decoder input at stage 1**: the gated RGB stream x·(1 + a), not the sum;
+  the fused sum reaches the decoder only through stages 2–4 (as the original
+  ORFD code does).
 * **Decoder**: SegFormer's all-MLP head: each stage's map → Linear to 256 →
   bilinear upsampling to 1/4 → concat → 1×1 conv + BN + ReLU → dropout 0.1 →
   1×1 classifier at 1/4 resolution, then upsampled to the input size.
@@ -242,7 +245,7 @@ def _tokens_to_map(tokens: Tensor, h: int, w: int) -> Tensor:
 
 
 class GatedFusion(nn.Module):
-    """OFF-Net's gate: a = σ(Linear(x + y)); fused = x·(1 + a) + y·(2 − a)."""
+    """OFF-Net's gate: a = σ(Linear(x + y)); gated RGB x·(1 + a); fused x·(1 + a) + y·(2 − a)."""
 
     def __init__(self, dim: int) -> None:
         super().__init__()
@@ -252,10 +255,11 @@ class GatedFusion(nn.Module):
         """Tokens ``(B, N, dim)`` ×2 → gate ``(B, N, dim)`` in (0, 1)."""
         return torch.sigmoid(self.fc(x + y))
 
-    def forward(self, x: Tensor, y: Tensor) -> Tensor:
-        """Tokens ``(B, N, dim)`` ×2 → fused tokens ``(B, N, dim)``."""
+    def forward(self, x: Tensor, y: Tensor) -> tuple[Tensor, Tensor]:
+        """Tokens ``(B, N, dim)`` ×2 → (gated x, fused sum), each ``(B, N, dim)``."""
         a = self.gate(x, y)
-        return x * (1 + a) + y * (2 - a)
+        gated = x * (1 + a)
+        return gated, gated + y * (2 - a)
 
 
 class SegFormerHead(nn.Module):
@@ -412,14 +416,19 @@ class OFFNet(HubModel):
         return normals
 
     def forward_features(self, inputs: Mapping[str, Tensor]) -> list[Tensor]:
-        """Normalised inputs → the four stage maps (1/4, 1/8, 1/16, 1/32)."""
+        """Normalised inputs → the decoder's four maps (1/4, 1/8, 1/16, 1/32).
+
+        The first is the gated RGB stream; stage 2 starts from the fused sum.
+        """
         stage1 = cast(MixTransformerStage, self.stages[0])
         x, h, w = stage1.forward_tokens(inputs["rgb"])
         y, _, _ = stage1.forward_tokens(self.normals(inputs))
-        fused = _tokens_to_map(self.fusion(x, y), h, w)
-        features = [fused]
+        gated, fused = self.fusion(x, y)
+        features = [_tokens_to_map(gated, h, w)]
+        stream = _tokens_to_map(fused, h, w)
         for stage in self.stages[1:]:
-            features.append(stage(features[-1]))
+            stream = stage(stream)
+            features.append(stream)
         return features
 
     def forward_normalized(self, inputs: Mapping[str, Tensor]) -> Tensor:

@@ -82,10 +82,14 @@ def test_gate_shapes_and_formula() -> None:
     assert a.shape == (2, 15, 8)
     assert bool(((a > 0) & (a < 1)).all())
     torch.testing.assert_close(a, torch.sigmoid(gate.fc(x + y)))
-    torch.testing.assert_close(gate(x, y), x * (1 + a) + y * (2 - a))
+    gated, fused = gate(x, y)
+    torch.testing.assert_close(gated, x * (1 + a))
+    torch.testing.assert_close(fused, x * (1 + a) + y * (2 - a))
     torch.nn.init.zeros_(gate.fc.weight)
     torch.nn.init.zeros_(gate.fc.bias)
-    torch.testing.assert_close(gate(x, y), 1.5 * (x + y))  # a = 1/2
+    gated, fused = gate(x, y)
+    torch.testing.assert_close(gated, 1.5 * x)  # a = 1/2
+    torch.testing.assert_close(fused, 1.5 * (x + y))
 
 
 def test_offnet_shares_stage_1_and_gates_at_one_quarter(tiny_model, make_inputs) -> None:
@@ -108,6 +112,30 @@ def test_offnet_shares_stage_1_and_gates_at_one_quarter(tiny_model, make_inputs)
     assert x.shape == y.shape == (2, 16 * 18, model.embed_dims[0])
     assert decoder_out == [torch.Size([2, 2, 16, 18])]  # logits at 1/4 before upsampling
     assert logits.shape == (2, 2, 64, 72)
+
+
+def test_decoder_takes_gated_rgb_at_stage_1_and_the_fused_sum_from_stage_2(
+    tiny_model, make_inputs
+) -> None:
+    # ORFD's code: the stage-1 map the decoder sees is x·(1 + a), the RGB stream
+    # after the gate; stage 2 (and so the decoder's maps 2-4) starts from the sum
+    model = tiny_model("offnet_rgb_dd").eval()
+    seen: dict[str, object] = {}
+    model.fusion.register_forward_hook(lambda mod, args, out: seen.update(gate_in=args))
+    model.decoder.register_forward_hook(lambda mod, args, out: seen.update(decoder_in=args[0]))
+    model.stages[1].register_forward_hook(lambda mod, args, out: seen.update(stage2_in=args[0]))
+    with torch.no_grad():
+        model(make_inputs(model.required_inputs))
+    x, y = seen["gate_in"]
+    a = torch.sigmoid(model.fusion.fc(x + y))
+    h, w = 16, 18
+    to_map = lambda t: t.transpose(1, 2).reshape(t.shape[0], -1, h, w)  # noqa: E731
+    stage1 = seen["decoder_in"][0]
+    torch.testing.assert_close(stage1, to_map(x * (1 + a)), rtol=0, atol=0)
+    fused = to_map(x * (1 + a) + y * (2 - a))
+    torch.testing.assert_close(seen["stage2_in"], fused, rtol=0, atol=0)
+    assert not torch.allclose(stage1, fused)  # the normals' half really is left out
+    assert seen["decoder_in"][1].shape == (2, model.embed_dims[1], 8, 9)
 
 
 def test_offnet_default_is_mit_b2() -> None:
