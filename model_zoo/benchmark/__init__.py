@@ -31,12 +31,22 @@ from .evaluate import (
     write_result,
 )
 from .metrics import METRIC_DEFINITION, METRIC_VERSION, Confusion, confusion, logits_to_classes
-from .train import DistEnv, TrainConfig, TrainResult, augment_sample, poly_lr, train
+from .train import (
+    AmpPolicy,
+    DistEnv,
+    TrainConfig,
+    TrainResult,
+    amp_policy,
+    augment_sample,
+    build_model,
+    train,
+)
 
 __all__ = [
     "METRIC_DEFINITION",
     "METRIC_VERSION",
     "RESULT_VERSION",
+    "AmpPolicy",
     "BenchmarkError",
     "CheckpointError",
     "Confusion",
@@ -46,14 +56,15 @@ __all__ = [
     "TrainConfig",
     "TrainResult",
     "TrainingError",
+    "amp_policy",
     "augment_sample",
+    "build_model",
     "confusion",
     "dataset_identity",
     "evaluate_model",
     "evaluate_predictions",
     "load_model",
     "logits_to_classes",
-    "poly_lr",
     "read_result",
     "train",
     "write_result",

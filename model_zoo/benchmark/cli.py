@@ -37,7 +37,10 @@ def _train_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         help="train a registered model on a converted dataset (SGD, checkpoints, resume, DDP)",
         description="Train MODEL (see model_zoo.list_models()) on a split of a converted TOMD "
         "repository. Defaults are the paper's: SGD with momentum 0.9, lr 0.001, batch 40, "
-        "plus a poly schedule, weight decay 1e-4, horizontal flips and a brightness gain. "
+        "a backbone starting from torchvision's ImageNet ResNet-50 (timm/resnet50.tv_in1k, "
+        "fetched through the Hugging Face Hub once, then from its cache), plus a poly "
+        "schedule, weight decay 1e-4, horizontal flips and a brightness gain; mixed "
+        "precision on CUDA. "
         "Writes OUT/checkpoints/last.pt (each epoch and every --checkpoint-every steps), "
         "OUT/model (save_pretrained: config.json + model.safetensors) and OUT/train_log.json. "
         "Several GPUs: run the same command under `torchrun --nproc_per_node N` "
@@ -52,7 +55,26 @@ def _train_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         "--size", type=_size_arg, metavar="WxH", help="training resolution (default: stored)"
     )
     p.add_argument(
-        "--tiny", action="store_true", help="the model's tiny variant (small backbone; CPU)"
+        "--tiny",
+        action="store_true",
+        help="the model's tiny variant (small backbone; CPU); starts from random weights "
+        "unless --pretrained-backbone is given",
+    )
+    p.add_argument(
+        "--pretrained-backbone",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="start the backbone from ImageNet weights through the Hub (timm/resnet50.tv_in1k "
+        "for the paper's ResNet-50; timm's default weights for other backbones); default: on "
+        "for full-size DMF models, off with --tiny and for OFF-Net (no MiT weights exist)",
+    )
+    p.add_argument(
+        "--backbone-weights",
+        type=Path,
+        metavar="FILE",
+        help="the ImageNet weights from a local file instead of the Hub (safetensors, or a "
+        "torch .pth/.bin state dict of the plain timm/torchvision model; its classifier is "
+        "ignored, every other tensor must fit); implies --pretrained-backbone",
     )
     p.add_argument("--epochs", type=int, default=50, help="passes over the split (default 50)")
     p.add_argument("--max-steps", type=int, help="stop after this many steps in total")
@@ -60,7 +82,12 @@ def _train_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     p.add_argument("--lr", type=float, default=0.001, help="initial learning rate (0.001)")
     p.add_argument("--momentum", type=float, default=0.9, help="SGD momentum (0.9)")
     p.add_argument("--weight-decay", type=float, default=1e-4, help="weight decay (1e-4)")
-    p.add_argument("--schedule", choices=["poly", "constant"], default="poly", help="lr schedule")
+    p.add_argument(
+        "--schedule",
+        choices=["poly", "constant"],
+        default="poly",
+        help="lr schedule: poly, lr·(1 − step/steps)^0.9 (torch PolynomialLR), or constant",
+    )
     p.add_argument("--no-flip", action="store_true", help="no horizontal flips")
     p.add_argument(
         "--gain", type=_gain_arg, default=(0.8, 1.25), metavar="LO:HI", help="RGB gain range"
@@ -69,6 +96,13 @@ def _train_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     p.add_argument("--seed", type=int, default=0, help="init, order and augmentation seed")
     p.add_argument("--workers", type=int, default=0, help="DataLoader workers (default 0)")
     p.add_argument("--device", help="cpu, cuda, cuda:1 (default: GPU if any)")
+    p.add_argument(
+        "--amp",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="mixed precision on CUDA: autocast to bfloat16 (float16 with loss scaling on GPUs "
+        "without bfloat16); default on for CUDA; no effect on the CPU",
+    )
     p.add_argument("--checkpoint-every", type=int, default=0, help="also checkpoint every N steps")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoints/last.pt")
     p.add_argument("--limit", type=int, help="only the first N frames (smoke tests)")
@@ -94,6 +128,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
         momentum=args.momentum,
         weight_decay=args.weight_decay,
         schedule=args.schedule,
+        pretrained_backbone=args.pretrained_backbone,
+        backbone_weights=args.backbone_weights,
+        amp=args.amp,
         hflip=not args.no_flip,
         gain=None if args.no_gain else args.gain,
         seed=args.seed,

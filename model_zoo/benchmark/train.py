@@ -2,20 +2,28 @@
 
 The paper's recipe is the default (section V-A): SGD with momentum, learning rate
 0.001, momentum 0.9, batch size 40; cross-entropy over the two classes (pixels
-marked ``IGNORE_INDEX`` left out). What the paper does not state is a documented
-default here: a poly schedule ``lr·(1 − step/steps)^0.9``, weight decay 1e-4
-(DMNet's), 50 epochs, horizontal flips and a brightness gain.
+marked ``IGNORE_INDEX`` left out); the DRN-A-50 backbone starts from torchvision's
+ImageNet weights (``timm/resnet50.tv_in1k``, through the Hub, or a local file).
+What the paper does not state is a documented default here: a poly schedule
+``lr·(1 − step/steps)^0.9`` (``torch.optim.lr_scheduler.PolynomialLR``), weight
+decay 1e-4 (DMNet's), 50 epochs, horizontal flips and a brightness gain. On CUDA
+the forward pass runs under autocast (bfloat16, or float16 with a GradScaler
+where the GPU has no bfloat16); on the CPU nothing changes.
 
 Layout of a run folder ``OUT``::
 
-    OUT/checkpoints/last.pt     model + optimiser + step, written atomically (rank 0)
+    OUT/checkpoints/last.pt     model, optimiser, lr scheduler, grad scaler, step
+                                (written atomically, rank 0)
     OUT/model/                  config.json + model.safetensors (save_pretrained), at the end
-    OUT/train_log.json          settings, per-step loss and learning rate, wall time
+    OUT/train_log.json          settings, backbone initialisation, precision, per-step
+                                loss and learning rate, wall time
 
 Resuming (``resume=True``) reloads ``last.pt`` and continues at the next step with
 the same data order and augmentation: both are a function of (seed, epoch, frame),
-not of a random state carried along, so an interrupted run resumed equals an
-uninterrupted one (up to floating-point reduction order on GPUs).
+not of a random state carried along, and the scheduler's state comes back with the
+optimiser's, so an interrupted run resumed equals an uninterrupted one (up to
+floating-point reduction order on GPUs). The backbone is not fetched again: its
+weights are in the checkpoint.
 
 Several GPUs: start the same command under ``torchrun --nproc_per_node N``. The
 ``RANK`` / ``WORLD_SIZE`` / ``LOCAL_RANK`` variables it sets switch on
@@ -26,6 +34,7 @@ rank 0 writes files or shows progress.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -44,16 +53,18 @@ from .metrics import IGNORE_INDEX
 
 __all__ = [
     "CHECKPOINT_VERSION",
+    "AmpPolicy",
     "DistEnv",
     "TrainConfig",
     "TrainResult",
+    "amp_policy",
     "augment_sample",
-    "poly_lr",
+    "build_model",
     "train",
 ]
 
-#: Bumped when the content of ``last.pt`` changes meaning.
-CHECKPOINT_VERSION = 1
+#: Bumped when the content of ``last.pt`` changes meaning (2: scheduler, scaler, backbone init).
+CHECKPOINT_VERSION = 2
 _IMAGE_KEYS = ("rgb", "sparse_depth", "dense_depth", "rgd_s", "rgd_d")
 #: Settings that must match between a checkpoint and the run resuming it.
 _RESUME_KEYS = (
@@ -70,6 +81,9 @@ _RESUME_KEYS = (
     "momentum",
     "weight_decay",
     "schedule",
+    "poly_power",
+    "pretrained_backbone",
+    "backbone_weights",
 )
 
 
@@ -94,8 +108,18 @@ class TrainConfig:
         lr: initial learning rate (paper: 0.001).
         momentum: SGD momentum (paper: SGDM; 0.9).
         weight_decay: L2 weight decay (not stated in the paper; DMNet's 1e-4).
-        schedule: ``poly`` (``lr·(1 − t/T)^poly_power``) or ``constant``.
+        schedule: ``poly`` (``lr·(1 − t/T)^poly_power`` over the run's T steps,
+            ``torch.optim.lr_scheduler.PolynomialLR``) or ``constant``.
         poly_power: exponent of the poly schedule.
+        pretrained_backbone: start the backbone from ImageNet weights
+            (``timm/resnet50.tv_in1k`` for the paper's ResNet-50, fetched through
+            the Hub and cached). ``None``: on for full-size models that have such
+            a backbone (DMF), off for ``tiny`` variants and for OFF-Net.
+        backbone_weights: the ImageNet weights from this local file instead
+            (safetensors or a torch state dict of the plain timm model); implies
+            ``pretrained_backbone``.
+        amp: mixed precision on CUDA (bfloat16, or float16 + GradScaler);
+            ``None``: on for CUDA. Always off on the CPU.
         hflip: flip image, depth, rgD and mask together with probability 0.5
             (and mirror the principal point of K).
         gain: RGB brightness gain drawn uniformly from this range (rgD's
@@ -127,6 +151,9 @@ class TrainConfig:
     weight_decay: float = 1e-4
     schedule: Literal["poly", "constant"] = "poly"
     poly_power: float = 0.9
+    pretrained_backbone: bool | None = None
+    backbone_weights: Path | None = None
+    amp: bool | None = None
     hflip: bool = True
     gain: tuple[float, float] | None = (0.8, 1.25)
     seed: int = 0
@@ -168,6 +195,11 @@ class TrainConfig:
                 self.gain is None or 0 < self.gain[0] <= self.gain[1],
                 f"gain must be a range 0 < low <= high, got {self.gain}",
             ),
+            (self.poly_power >= 0, f"poly power must be >= 0, got {self.poly_power}"),
+            (
+                self.backbone_weights is None or self.pretrained_backbone is not False,
+                "backbone weights given but the pretrained backbone is switched off",
+            ),
         ]
         for ok, why in checks:
             if not ok:
@@ -181,7 +213,20 @@ class TrainConfig:
         out["size"] = None if self.size is None else list(self.size)
         out["gain"] = None if self.gain is None else list(self.gain)
         out["model_kwargs"] = dict(self.model_kwargs)
+        out["backbone_weights"] = (
+            None if self.backbone_weights is None else str(self.backbone_weights)
+        )
         return out
+
+    def wants_pretrained_backbone(self) -> bool:
+        """Whether the backbone starts from ImageNet weights (resolves ``None``, see above)."""
+        from model_zoo import get_model_spec
+
+        if self.backbone_weights is not None:
+            return True
+        if self.pretrained_backbone is not None:
+            return self.pretrained_backbone
+        return not self.tiny and get_model_spec(self.model).family == "dmf"
 
 
 @dataclass
@@ -378,12 +423,87 @@ def _open_split(cfg: TrainConfig, keys: Sequence[str]) -> Any:
     return ds
 
 
-# -- schedule ---------------------------------------------------------------------------------
+# -- model, schedule, precision --------------------------------------------------------------
 
 
-def poly_lr(base: float, step: int, total: int, power: float = 0.9) -> float:
-    """The poly schedule: ``base·(1 − step/total)^power`` (step 0 → ``base``)."""
-    return float(base * (1.0 - min(step, total) / max(total, 1)) ** power)
+def build_model(cfg: TrainConfig) -> Any:
+    """The model a run starts from: registry entry, tiny/overrides, backbone initialisation.
+
+    Weights are seeded with ``cfg.seed``; the backbone then gets the ImageNet
+    weights when :meth:`TrainConfig.wants_pretrained_backbone` says so (from
+    ``cfg.backbone_weights``, else the Hub). The model's ``backbone_init``
+    records which.
+
+    Raises:
+        TrainingError: ImageNet weights asked for a model without such a backbone.
+        ModelError: the model cannot be built; BackboneWeightsNotFoundError /
+            BackboneWeightsError: the weights are unavailable or do not fit.
+    """
+    import model_zoo
+
+    spec = model_zoo.get_model_spec(cfg.model)
+    torch.manual_seed(cfg.seed)
+    kwargs = {**(spec.tiny_kwargs if cfg.tiny else {}), **cfg.model_kwargs}
+    model = model_zoo.create_model(cfg.model, **kwargs)
+    if cfg.wants_pretrained_backbone():
+        load = getattr(model, "load_backbone_weights", None)
+        if load is None:
+            raise TrainingError(f"{cfg.model} has no backbone with ImageNet weights to load")
+        load(cfg.backbone_weights)
+    return model
+
+
+def _scheduler(
+    optimizer: torch.optim.Optimizer, cfg: TrainConfig, total: int
+) -> torch.optim.lr_scheduler.LRScheduler:
+    if cfg.schedule == "poly":
+        return torch.optim.lr_scheduler.PolynomialLR(
+            optimizer, total_iters=total, power=cfg.poly_power
+        )
+    return torch.optim.lr_scheduler.ConstantLR(optimizer, factor=1.0, total_iters=0)
+
+
+@dataclass(frozen=True)
+class AmpPolicy:
+    """How the forward pass runs: full precision, or autocast to ``dtype``.
+
+    Attributes:
+        enabled: autocast on.
+        dtype: the autocast dtype (``None`` when off).
+        scaler: scale the loss (GradScaler): float16's range needs it, bfloat16's does not.
+    """
+
+    enabled: bool
+    dtype: torch.dtype | None
+    scaler: bool
+
+
+def amp_policy(
+    device: torch.device, amp: bool | None, *, bf16_supported: bool | None = None
+) -> AmpPolicy:
+    """The precision for ``device``: autocast on CUDA unless ``amp`` is False, never on the CPU.
+
+    CPU autocast (bfloat16) would change the CPU results and rarely speeds up
+    convolutions there, so ``amp`` is ignored on the CPU.
+
+    Args:
+        device: where the model runs.
+        amp: the ``--amp`` setting (``None``: on for CUDA).
+        bf16_supported: whether the GPU has bfloat16 (default: ask torch.cuda).
+    """
+    if device.type != "cuda" or amp is False:
+        return AmpPolicy(enabled=False, dtype=None, scaler=False)
+    if bf16_supported is None:
+        bf16_supported = bool(torch.cuda.is_bf16_supported())
+    if bf16_supported:
+        return AmpPolicy(enabled=True, dtype=torch.bfloat16, scaler=False)
+    return AmpPolicy(enabled=True, dtype=torch.float16, scaler=True)
+
+
+def _autocast(policy: AmpPolicy, device: torch.device) -> contextlib.AbstractContextManager[Any]:
+    if not policy.enabled:
+        return contextlib.nullcontext()
+    return torch.autocast(device_type=device.type, dtype=policy.dtype)
 
 
 # -- checkpoints ------------------------------------------------------------------------------
@@ -398,6 +518,18 @@ def _save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
     tmp = path.with_suffix(".tmp")
     torch.save(payload, tmp)
     os.replace(tmp, path)  # a crash mid-write never leaves a half checkpoint
+
+
+def _check_schedule(
+    scheduler: torch.optim.lr_scheduler.LRScheduler, total: int, path: Path
+) -> None:
+    """A poly schedule resumed must end where the checkpointed run's ends."""
+    ends = getattr(scheduler, "total_iters", total)
+    if isinstance(scheduler, torch.optim.lr_scheduler.PolynomialLR) and ends != total:
+        raise CheckpointError(
+            f"{path}: its poly schedule ends at step {ends}, this run at step {total}; "
+            "resume with the same --epochs/--max-steps"
+        )
 
 
 def _load_checkpoint(path: Path, cfg: TrainConfig) -> dict[str, Any]:
@@ -512,6 +644,10 @@ def _train(
             f"batch size {cfg.batch_size} does not split over {dist.world_size} processes"
         )
     per_rank = cfg.batch_size // dist.world_size
+    # Built before the data is read, so that a missing ImageNet weight fails at
+    # once; a resumed run takes every weight from its checkpoint instead.
+    fresh = replace(cfg, pretrained_backbone=False, backbone_weights=None) if cfg.resume else cfg
+    model: nn.Module = build_model(fresh).to(device)
     ds = _open_split(cfg, spec.inputs)
     frames = _Frames(ds, spec.inputs, cfg)
     if len(frames) < cfg.batch_size:
@@ -531,9 +667,6 @@ def _train(
     steps_per_epoch = len(sampler) // per_rank
     total = cfg.max_steps if cfg.max_steps is not None else cfg.epochs * steps_per_epoch
 
-    torch.manual_seed(cfg.seed)
-    kwargs = {**(spec.tiny_kwargs if cfg.tiny else {}), **cfg.model_kwargs}
-    model: nn.Module = model_zoo.create_model(cfg.model, **kwargs).to(device)
     decay: list[nn.Parameter] = []
     no_decay: list[nn.Parameter] = []
     for name, p in model.named_parameters():
@@ -546,12 +679,21 @@ def _train(
         lr=cfg.lr,
         momentum=cfg.momentum,
     )
+    scheduler = _scheduler(optimizer, cfg, total)
+    precision = amp_policy(device, cfg.amp)
+    scaler = torch.amp.GradScaler(device.type, enabled=precision.scaler)
     ckpt = _checkpoint_path(cfg.out)
     start, losses, lrs = 0, [], []
     if cfg.resume:
         payload = _load_checkpoint(ckpt, cfg)
         model.load_state_dict(payload["model"])
         optimizer.load_state_dict(payload["optimizer"])
+        scheduler.load_state_dict(payload["scheduler"])
+        _check_schedule(scheduler, total, ckpt)
+        if payload["scaler"]:  # empty when the checkpointed run did not scale
+            scaler.load_state_dict(payload["scaler"])
+        if hasattr(model, "backbone_init"):
+            model.backbone_init = payload["backbone_init"]
         start = int(payload["step"])
         losses = [float(x) for x in payload["losses"]]
         lrs = [float(x) for x in payload["lrs"]]
@@ -573,6 +715,9 @@ def _train(
                     "step": step,
                     "model": model.state_dict(),
                     "optimizer": optimizer.state_dict(),
+                    "scheduler": scheduler.state_dict(),
+                    "scaler": scaler.state_dict(),
+                    "backbone_init": getattr(model, "backbone_init", None),
                     "losses": losses,
                     "lrs": lrs,
                 },
@@ -598,18 +743,20 @@ def _train(
     step = start
     try:
         for batch in loader:
-            lr = poly_lr(cfg.lr, step, total, cfg.poly_power) if cfg.schedule == "poly" else cfg.lr
-            for group in optimizer.param_groups:
-                group["lr"] = lr
+            lr = float(optimizer.param_groups[0]["lr"])
             batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
             mask = batch.pop("mask")
             # dropout draws depend on (seed, step, rank) only: a resumed run repeats them
             torch.manual_seed(_sample_seed(cfg.seed + 7 * dist.rank, step, 2**20))
-            logits = net(batch)
-            loss = _loss(logits, mask)
+            with _autocast(precision, device):
+                logits = net(batch)
+                loss = _loss(logits, mask)
             optimizer.zero_grad(set_to_none=True)
-            loss.backward()  # type: ignore[no-untyped-call]
-            optimizer.step()
+            # a disabled scaler (CPU, bfloat16) passes the loss and the step through unchanged
+            scaler.scale(loss).backward()  # type: ignore[no-untyped-call]
+            scaler.step(optimizer)
+            scaler.update()
+            scheduler.step()
             value = loss.detach()
             if dist.distributed:
                 import torch.distributed as tdist
@@ -641,6 +788,8 @@ def _train(
             "config": cfg.to_json(),
             "world_size": dist.world_size,
             "device": str(device),
+            "backbone_init": getattr(model, "backbone_init", None),
+            "amp": None if precision.dtype is None else str(precision.dtype).removeprefix("torch."),
             "steps": step,
             "steps_per_epoch": steps_per_epoch,
             "frames": len(frames),

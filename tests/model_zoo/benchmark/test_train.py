@@ -8,12 +8,13 @@ import pytest
 import torch
 
 from model_zoo.benchmark import (
+    AmpPolicy,
     CheckpointError,
     DistEnv,
     TrainConfig,
     TrainingError,
+    amp_policy,
     augment_sample,
-    poly_lr,
     train,
 )
 
@@ -59,8 +60,10 @@ def test_tiny_run_lowers_the_loss(tiny_repo, tmp_path):
 
 
 def test_resume_continues_from_the_checkpoint(tiny_repo, tmp_path):
-    # three steps straight vs. a run killed after step 2 and resumed: same weights, same losses
-    full = train(_cfg(tiny_repo, tmp_path / "full", hflip=True, gain=(0.8, 1.2)))
+    # four steps straight vs. a run killed after step 2 and resumed: on the CPU the
+    # weights, the losses, the learning rates and the scheduler's state are identical
+    aug = dict(hflip=True, gain=(0.8, 1.2), max_steps=4, checkpoint_every=1)
+    full = train(_cfg(tiny_repo, tmp_path / "full", **aug))
 
     class Stop(Exception):
         pass
@@ -69,25 +72,34 @@ def test_resume_continues_from_the_checkpoint(tiny_repo, tmp_path):
         if step == 2:
             raise Stop
 
-    cut = _cfg(tiny_repo, tmp_path / "cut", hflip=True, gain=(0.8, 1.2), checkpoint_every=1)
     with pytest.raises(Stop):
-        train(cut, on_step=stop)
+        train(_cfg(tiny_repo, tmp_path / "cut", **aug), on_step=stop)
     ckpt = torch.load(tmp_path / "cut" / "checkpoints" / "last.pt", weights_only=True)
     assert ckpt["step"] == 2
-    resumed = train(
-        _cfg(
-            tiny_repo,
-            tmp_path / "cut",
-            hflip=True,
-            gain=(0.8, 1.2),
-            checkpoint_every=1,
-            resume=True,
-        )
-    )
-    assert resumed.steps == 3
-    assert resumed.losses == pytest.approx(full.losses, rel=1e-5)
+    assert ckpt["scheduler"]["last_epoch"] == 2
+    resumed = train(_cfg(tiny_repo, tmp_path / "cut", resume=True, **aug))
+    assert resumed.steps == 4
+    assert resumed.losses == full.losses
     for k, v in full.model.state_dict().items():
-        assert torch.allclose(resumed.model.state_dict()[k].float(), v.float(), atol=1e-6), k
+        assert torch.equal(resumed.model.state_dict()[k], v), k
+    logs = [json.loads((tmp_path / r / "train_log.json").read_text()) for r in ("full", "cut")]
+    assert logs[1]["lrs"] == logs[0]["lrs"]
+    # the poly schedule, lr·(1 − t/T)^0.9 (PolynomialLR's recursive form: last bits differ)
+    assert logs[0]["lrs"] == pytest.approx([0.05 * (1 - t / 4) ** 0.9 for t in range(4)], rel=1e-12)
+    ends = [
+        torch.load(tmp_path / r / "checkpoints" / "last.pt", weights_only=True)
+        for r in ("full", "cut")
+    ]
+    assert ends[1]["scheduler"] == ends[0]["scheduler"]
+    assert ends[0]["scheduler"]["last_epoch"] == 4
+    assert [g["lr"] for g in ends[1]["optimizer"]["param_groups"]] == [0.0, 0.0]
+    assert ends[1]["optimizer"]["param_groups"] == ends[0]["optimizer"]["param_groups"]
+
+
+def test_resume_refuses_a_schedule_of_another_length(tiny_repo, tmp_path):
+    train(_cfg(tiny_repo, tmp_path / "run", max_steps=2))
+    with pytest.raises(CheckpointError, match="ends at step 2, this run at step 3"):
+        train(_cfg(tiny_repo, tmp_path / "run", max_steps=3, resume=True))
 
 
 def test_resume_refuses_another_run(tiny_repo, tmp_path):
@@ -141,10 +153,37 @@ def test_augmentation_keeps_modalities_aligned():
     assert 0 < flipped < 12
 
 
-def test_poly_schedule_and_dist_env():
-    assert poly_lr(0.01, 0, 100) == 0.01
-    assert poly_lr(0.01, 50, 100) == pytest.approx(0.01 * 0.5**0.9)
-    assert poly_lr(0.01, 100, 100) == 0.0
+def test_constant_schedule_keeps_the_lr(tiny_repo, tmp_path):
+    train(_cfg(tiny_repo, tmp_path / "run", schedule="constant"))
+    log = json.loads((tmp_path / "run" / "train_log.json").read_text())
+    assert log["lrs"] == [0.05, 0.05, 0.05]
+
+
+def test_amp_policy_per_device():
+    cuda, cpu = torch.device("cuda", 0), torch.device("cpu")
+    off = AmpPolicy(enabled=False, dtype=None, scaler=False)
+    # the CPU never autocasts, asked or not
+    assert amp_policy(cpu, None) == off
+    assert amp_policy(cpu, True) == off
+    # CUDA: on by default; bfloat16 needs no loss scaling, float16 does
+    bf16 = AmpPolicy(enabled=True, dtype=torch.bfloat16, scaler=False)
+    assert amp_policy(cuda, None, bf16_supported=True) == bf16
+    assert amp_policy(cuda, True, bf16_supported=True) == bf16
+    fp16 = AmpPolicy(enabled=True, dtype=torch.float16, scaler=True)
+    assert amp_policy(cuda, None, bf16_supported=False) == fp16
+    assert amp_policy(cuda, False, bf16_supported=True) == off
+
+
+def test_cpu_run_records_full_precision(tiny_repo, tmp_path):
+    train(_cfg(tiny_repo, tmp_path / "run", max_steps=1, amp=True, device="cpu"))
+    log = json.loads((tmp_path / "run" / "train_log.json").read_text())
+    assert log["amp"] is None
+    assert log["config"]["amp"] is True  # what was asked, beside what ran
+    ckpt = torch.load(tmp_path / "run" / "checkpoints" / "last.pt", weights_only=True)
+    assert ckpt["scaler"] == {}  # a disabled GradScaler has no state
+
+
+def test_dist_env():
     assert DistEnv.from_env({}) == DistEnv(0, 1, 0, False)
     env = DistEnv.from_env({"RANK": "1", "WORLD_SIZE": "2", "LOCAL_RANK": "1"})
     assert env.distributed
