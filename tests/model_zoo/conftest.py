@@ -74,6 +74,38 @@ def hubserver_fixture() -> ModuleType:
     return hubserver
 
 
+@pytest.fixture(name="imagenet_like", scope="session")
+def imagenet_like_fixture(tmp_path_factory: pytest.TempPathFactory) -> Callable[[str], Path]:
+    """``imagenet_like(arch)`` → a ``model.safetensors`` laid out as timm's Hub repos hold it.
+
+    The full timm model ``arch`` (classifier included), random weights, and
+    batch-norm scales and running statistics drawn at random too, so that a
+    load that skipped them could not pass for one that copied them. Written
+    once per session and architecture (a ResNet-50 is ~100 MB, about a second).
+    """
+    root = tmp_path_factory.mktemp("imagenet-like")
+    made: dict[str, Path] = {}
+
+    def make(arch: str) -> Path:
+        if arch not in made:
+            import timm
+            from safetensors.torch import save_file
+
+            torch.manual_seed(1234)
+            state = timm.create_model(arch).state_dict()
+            g = torch.Generator().manual_seed(7)
+            for key, value in state.items():
+                if key.endswith("running_var"):
+                    value.copy_(0.5 + torch.rand(value.shape, generator=g))
+                elif value.is_floating_point() and value.ndim == 1:  # BN scale, shift, mean
+                    value.copy_(torch.randn(value.shape, generator=g))
+            made[arch] = root / f"{arch}.safetensors"
+            save_file(state, str(made[arch]))
+        return made[arch]
+
+    return make
+
+
 @pytest.fixture(autouse=True)
 def _few_threads() -> Iterator[None]:
     # Two shared cores: more intra-op threads only add contention.

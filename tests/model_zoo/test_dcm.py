@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import timm
@@ -116,6 +118,51 @@ def test_filters_come_from_input2_and_f1_is_concatenated(tiny_model, make_inputs
         f1b, f2b = model.forward_features(model.preprocess(other))
     torch.testing.assert_close(f1b, f1)
     assert not torch.allclose(f2b, f2)
+
+
+@pytest.mark.parametrize("name", ["dmf_mixed_rgb_rgdd_catf2", "dmf_cross_rgb_dd_catf2"])
+def test_catf2_concatenates_f1_then_f2_and_trains(
+    name: str, tiny_model, make_inputs, tmp_path
+) -> None:
+    base = tiny_model(name.removesuffix("_catf2"))
+    model = tiny_model(name)
+    c, c_red = model.backbone.feature_info.channels()[-1], model.reduced_channels
+    assert model.concat_f2
+    assert not base.concat_f2
+    assert base.head.bottleneck[0].in_channels == c + 4 * c_red
+    assert model.head.bottleneck[0].in_channels == 2 * c + 4 * c_red
+    captured = {}
+    model.head.bottleneck.register_forward_hook(
+        lambda mod, args, out: captured.update(concat=args[0])
+    )
+    inputs = make_inputs(model.required_inputs)
+    model.eval()
+    with torch.no_grad():
+        normed = model.preprocess(inputs)
+        f1, f2 = model.forward_features(normed)
+        expected = model.forward_normalized(normed)
+    torch.testing.assert_close(captured["concat"][:, :c], f1)
+    torch.testing.assert_close(captured["concat"][:, c : 2 * c], f2)
+    # one SGD step: the bottleneck's F2 columns get a gradient and move
+    model.train()
+    weight = model.head.bottleneck[0].weight
+    before = weight.detach().clone()
+    opt = torch.optim.SGD(model.parameters(), lr=0.1)
+    target = torch.randint(0, 2, (2, 64, 72), generator=torch.Generator().manual_seed(3))
+    loss = F.cross_entropy(model(inputs), target)
+    loss.backward()
+    assert bool((weight.grad[:, c : 2 * c] != 0).any())
+    opt.step()
+    assert not torch.equal(weight[:, c : 2 * c], before[:, c : 2 * c])
+    assert bool(torch.isfinite(loss))
+    # the flag is in config.json and comes back with the weights
+    model.eval().save_pretrained(tmp_path)
+    assert json.loads((tmp_path / "config.json").read_text())["concat_f2"] is True
+    again = model_zoo.from_pretrained(tmp_path)
+    assert again.concat_f2
+    with torch.no_grad():
+        torch.testing.assert_close(again(inputs), model(inputs))
+    assert expected.shape == (2, 2, 64, 72)
 
 
 @pytest.mark.parametrize(("name", "calls"), [("dmf_none_rgb_rgb", 1), ("dmf_cross_rgb_dd", 2)])

@@ -28,9 +28,14 @@ TABLE_IV = [
 
 
 def test_registry_holds_every_table_iv_row_and_offnet() -> None:
-    expected = sorted([row[0] for row in TABLE_IV] + ["offnet_rgb_dd"])
+    diagnostics = ["dmf_cross_rgb_dd_catf2", "dmf_mixed_rgb_rgdd_catf2"]
+    expected = sorted([row[0] for row in TABLE_IV] + diagnostics + ["offnet_rgb_dd"])
     assert model_zoo.list_models() == expected
-    assert model_zoo.list_models("dmf_mixed_*") == ["dmf_mixed_rgb_rgdd", "dmf_mixed_rgb_rgds"]
+    assert model_zoo.list_models("dmf_mixed_*") == [
+        "dmf_mixed_rgb_rgdd",
+        "dmf_mixed_rgb_rgdd_catf2",
+        "dmf_mixed_rgb_rgds",
+    ]
     assert model_zoo.list_models(family="offnet") == ["offnet_rgb_dd"]
 
 
@@ -44,6 +49,21 @@ def test_dmf_specs_declare_their_inputs(name: str, fusion: str, input1: str, inp
     assert spec.kwargs["output_stride"] == 8
     assert tuple(spec.kwargs["kernel_sizes"]) == (1, 3, 5, 7)
     assert "overall" in spec.paper
+
+
+@pytest.mark.parametrize("name", ["dmf_cross_rgb_dd_catf2", "dmf_mixed_rgb_rgdd_catf2"])
+def test_catf2_diagnostics_are_their_rows_plus_the_flag(name: str) -> None:
+    spec, row = model_zoo.get_model_spec(name), model_zoo.get_model_spec(name[: -len("_catf2")])
+    assert (spec.fusion, spec.inputs, spec.input1, spec.input2) == (
+        row.fusion,
+        row.inputs,
+        row.input1,
+        row.input2,
+    )
+    assert dict(spec.kwargs) == {**row.kwargs, "concat_f2": True}
+    assert spec.tiny_kwargs == row.tiny_kwargs
+    assert spec.paper == {}  # not a configuration the paper reports
+    assert "diagnostic" in spec.description
 
 
 def test_offnet_spec() -> None:
@@ -157,4 +177,4 @@ def test_importing_model_zoo_does_not_import_timm() -> None:
         [sys.executable, "-c", code, str(root)], capture_output=True, text=True, check=False
     )
     assert result.returncode == 0, result.stderr
-    assert result.stdout.strip() == "10"
+    assert result.stdout.strip() == "12"
