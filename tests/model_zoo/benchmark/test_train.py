@@ -15,6 +15,7 @@ from model_zoo.benchmark import (
     TrainingError,
     amp_policy,
     augment_sample,
+    build_model,
     train,
 )
 
@@ -266,3 +267,22 @@ def test_torchrun_two_processes(tiny_repo, tmp_path):
 
     model = model_zoo.from_pretrained(out / "model")
     assert sum(p.numel() for p in model.parameters()) > 0
+
+
+def test_which_runs_start_from_imagenet_weights(tmp_path):
+    def cfg(model=MODEL, **over):
+        return TrainConfig(model=model, data="unused", out=tmp_path, **over)
+
+    # the paper's full-size DMF: on; tiny variants and OFF-Net (no MiT weights): off
+    assert cfg().wants_pretrained_backbone()
+    assert cfg(model="dmf_cross_rgb_dd_catf2").wants_pretrained_backbone()
+    assert not cfg(tiny=True).wants_pretrained_backbone()
+    assert not cfg(model="offnet_rgb_dd").wants_pretrained_backbone()
+    assert not cfg(pretrained_backbone=False).wants_pretrained_backbone()
+    assert cfg(tiny=True, pretrained_backbone=True).wants_pretrained_backbone()
+    assert cfg(tiny=True, backbone_weights=tmp_path / "w.pth").wants_pretrained_backbone()
+    with pytest.raises(TrainingError, match="switched off"):
+        cfg(pretrained_backbone=False, backbone_weights=tmp_path / "w.pth").validated()
+    with pytest.raises(TrainingError, match="no backbone with ImageNet weights"):
+        build_model(cfg(model="offnet_rgb_dd", tiny=True, pretrained_backbone=True))
+    assert build_model(cfg(tiny=True)).backbone_init == "random"
