@@ -31,7 +31,13 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import torch
-from huggingface_hub import ModelCard, ModelCardData, PyTorchModelHubMixin, hf_hub_download
+from huggingface_hub import (
+    EvalResult,
+    ModelCard,
+    ModelCardData,
+    PyTorchModelHubMixin,
+    hf_hub_download,
+)
 from huggingface_hub.errors import (
     EntryNotFoundError,
     HFValidationError,
@@ -47,11 +53,14 @@ from ._registry import get_architecture, get_model_spec
 
 __all__ = [
     "CONFIG_NAME",
+    "EVAL_DATASET",
     "FORMAT_VERSION",
     "WEIGHTS_NAME",
     "HubModel",
     "PretrainedError",
     "PretrainedNotFoundError",
+    "build_model_card",
+    "eval_results",
     "from_pretrained",
     "load_pretrained",
     "load_weights",
@@ -158,9 +167,14 @@ class HubModel(
 
         Keyword arguments (pass them as ``model_card_kwargs``):
             training_data: free text, e.g. ``"TOMD train split (2,806 frames)"``.
-            metrics: ``{split: {metric: value}}``, e.g.
+            metrics: ``{level: {metric: value}}``, e.g.
                 ``{"low": {"iou": 89.6, "f1": 94.4, "accuracy": 95.6}}`` (per cent),
-                measured on *these* weights.
+                measured on *these* weights; levels ``low`` / ``medium`` / ``high``
+                / ``unknown`` / ``overall``. Also written into the YAML as the
+                Hub's ``model-index`` (one eval result per level and metric).
+            dataset: where ``metrics`` were measured, for the ``model-index``:
+                ``{"name", "type", "config", "split"}`` (default ``TOMD`` /
+                ``tomd`` / ``annotated`` / ``test``); see :func:`eval_results`.
             notes: free text appended at the end.
         """
         return build_model_card(self, **kwargs)
@@ -527,6 +541,7 @@ _SPLIT_LABELS = {
     "low": "low (0-100 lx)",
     "medium": "medium (100-10,000 lx)",
     "high": "high (>10,000 lx)",
+    "unknown": "lux unknown",
     "overall": "overall",
 }
 
@@ -543,6 +558,19 @@ def _metrics_table(metrics: Mapping[str, Mapping[str, float]]) -> str:
         cells = [f"{values[key]:.2f}" if key in values else "-" for key, _ in columns]
         lines.append(f"| {_SPLIT_LABELS.get(split, split)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def _metrics_section(
+    metrics: Mapping[str, Mapping[str, float]], dataset: Mapping[str, str | None] | None
+) -> str:
+    ds = {**EVAL_DATASET, **{k: v for k, v in (dataset or {}).items() if v is not None}}
+    where = (
+        f"Measured on {ds['name']} (`{ds['type']}`), config `{ds['config']}`, split "
+        f"`{ds['split']}`"
+        + (f", metric version {ds['metric_version']}" if ds.get("metric_version") else "")
+        + " (per cent; also in this card's `model-index`)."
+    )
+    return where + "\n\n" + _metrics_table(metrics)
 
 
 def _first_line(cls: type) -> str:
@@ -566,11 +594,80 @@ def _normalisation_notes(model: HubModel) -> list[str]:
     return notes
 
 
+#: Metrics that go into the ``model-index`` (FPS does not: it is a property of the device).
+_EVAL_METRICS = (
+    ("accuracy", "Accuracy (%)"),
+    ("precision", "Precision (%)"),
+    ("recall", "Recall (%)"),
+    ("iou", "IoU (%)"),
+    ("f1", "F1 (%)"),
+)
+_LUX_SPLITS = ("low", "medium", "high")
+#: Default ``dataset`` of :func:`eval_results`.
+EVAL_DATASET: Mapping[str, str] = {
+    "name": "TOMD",
+    "type": "tomd",
+    "config": "annotated",
+    "split": "test",
+}
+
+
+def eval_results(
+    model_name: str,
+    metrics: Mapping[str, Mapping[str, float]],
+    dataset: Mapping[str, str | None] | None = None,
+) -> list[EvalResult]:
+    """Per-level metrics as the Hub's ``model-index`` entries (task: semantic segmentation).
+
+    Each level is scored on the split of the converted repository that holds
+    exactly its frames: ``overall`` on ``dataset["split"]``; ``low`` / ``medium`` /
+    ``high`` of the ``test`` split on ``test_low`` / ``test_medium`` /
+    ``test_high`` (the pooled matrix of a level equals that split's own). A level
+    of another split (or ``unknown``) keeps the split and names the level in
+    ``metric_config``.
+
+    Args:
+        model_name: the card's model name (the Hub requires one with results).
+        metrics: ``{level: {metric: per cent}}``; keys other than accuracy,
+            precision, recall, iou and f1 (e.g. fps) are left out.
+        dataset: ``name`` (shown), ``type`` (the Hub dataset id when it is on the
+            Hub), ``config``, ``split``; missing keys from :data:`EVAL_DATASET`.
+    """
+    ds = {**EVAL_DATASET, **{k: v for k, v in (dataset or {}).items() if v is not None}}
+    split = str(ds["split"])
+    out = []
+    for level, values in metrics.items():
+        if level == "overall" or (split == "test" and level in _LUX_SPLITS):
+            level_split, level_config = (split if level == "overall" else f"test_{level}"), None
+        else:
+            level_split, level_config = split, level
+        label = _SPLIT_LABELS.get(level, level)
+        for key, title in _EVAL_METRICS:
+            if key not in values or values[key] is None or values[key] != values[key]:
+                continue  # absent or NaN: undefined for this level
+            out.append(
+                EvalResult(
+                    task_type="image-segmentation",
+                    task_name="Semantic segmentation (traversable path)",
+                    dataset_type=str(ds["type"]),
+                    dataset_name=str(ds["name"]),
+                    dataset_config=str(ds["config"]),
+                    dataset_split=level_split,
+                    metric_type=key,
+                    metric_name=f"{title}, {label}",
+                    metric_config=level_config,
+                    metric_value=round(float(values[key]), 4),
+                )
+            )
+    return out
+
+
 def build_model_card(
     model: HubModel,
     *,
     training_data: str | None = None,
     metrics: Mapping[str, Mapping[str, float]] | None = None,
+    dataset: Mapping[str, str | None] | None = None,
     notes: str | None = None,
 ) -> ModelCard:
     """A model card for ``model`` (see :meth:`HubModel.generate_model_card`)."""
@@ -582,13 +679,16 @@ def build_model_card(
             spec = None
     n_params = sum(p.numel() for p in model.parameters())
     config = model.saved_config()
+    title = model.model_name or type(model).__name__
+    results = eval_results(title, metrics, dataset) if metrics else []
     data = ModelCardData(
         library_name="tomd-datasets",
         license="mit",
         pipeline_tag="image-segmentation",
         tags=sorted({"tomd", "traversability", "off-road", "semantic-segmentation", "pytorch"}),
+        model_name=title if results else None,
+        eval_results=results or None,
     )
-    title = model.model_name or type(model).__name__
     rows = "\n".join(
         f"| `{key}` | {INPUTS[key].shape} | {INPUTS[key].dtype} | {INPUTS[key].units} | "
         f"{INPUTS[key].description} |"
@@ -621,7 +721,7 @@ def build_model_card(
         "## Training data",
         training_data or "Not recorded with these weights.",
         "## Metrics of these weights",
-        _metrics_table(metrics) if metrics else "Not evaluated.",
+        _metrics_section(metrics, dataset) if metrics else "Not evaluated.",
     ]
     if spec is not None and spec.paper:
         sections += [

@@ -336,7 +336,14 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     out: Path = args.out
     try:
-        from model_zoo.benchmark import TrainConfig, evaluate_model, train, write_result
+        from model_zoo.benchmark import (
+            TrainConfig,
+            evaluate_model,
+            train,
+            write_leaderboard_site,
+            write_model_card,
+            write_result,
+        )
         from model_zoo.benchmark.cli import format_result
         from model_zoo.benchmark.leaderboard import Leaderboard, load_results
     except ImportError as err:
@@ -402,9 +409,13 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         )
         print("  " + format_result(res).replace("\n", "\n  "))
         results.append(write_result(res, out / "results" / f"{name}.json"))
+        write_model_card(
+            run.model, res, out / "models" / name, training_data="tomd demo: synthetic TOMD, train"
+        )
     print(f"[{steps}/{steps}] leaderboard and figures")
     board = Leaderboard(load_results(results))
     board.write(out / "leaderboard")
+    print(f"  leaderboard page: {write_leaderboard_site(results, out / 'leaderboard')}")
     print(board.table4())
     print()
     print(board.table3())

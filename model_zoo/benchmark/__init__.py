@@ -7,6 +7,8 @@ Public API::
     evaluate_predictions            tomd evaluate --predictions DIR: a submission folder
     Confusion, METRIC_VERSION       the frozen metric (see model_zoo.benchmark.metrics)
     render_leaderboard              tomd leaderboard RESULT...: Tables III/IV, ranking
+    write_leaderboard_site          tomd leaderboard --html DIR: the static web page
+    write_model_card                tomd evaluate --update-card: metrics into a model card
     figures                         PNG figures (matplotlib)
 
 Importing this package imports torch but not timm, datasets or matplotlib.
@@ -21,6 +23,7 @@ from ._errors import (
     SubmissionError,
     TrainingError,
 )
+from .cards import write_model_card
 from .evaluate import (
     RESULT_VERSION,
     dataset_identity,
@@ -31,6 +34,7 @@ from .evaluate import (
     write_result,
 )
 from .metrics import METRIC_DEFINITION, METRIC_VERSION, Confusion, confusion, logits_to_classes
+from .site import write_leaderboard_site
 from .train import DistEnv, TrainConfig, TrainResult, augment_sample, poly_lr, train
 
 __all__ = [
@@ -56,5 +60,7 @@ __all__ = [
     "poly_lr",
     "read_result",
     "train",
+    "write_leaderboard_site",
+    "write_model_card",
     "write_result",
 ]

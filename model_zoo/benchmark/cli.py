@@ -145,6 +145,12 @@ def _evaluate_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     p.add_argument("--name", help="submission name in tables (default: model / folder name)")
     p.add_argument("--out", type=Path, help="result JSON to write")
     p.add_argument("--save-predictions", type=Path, help="also write the predicted masks here")
+    p.add_argument(
+        "--update-card",
+        action="store_true",
+        help="with --weights FOLDER: write the result's per-illumination metrics into its "
+        "model card (README.md, text and the Hub's model-index)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_evaluate)
 
@@ -179,6 +185,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
     if args.predictions is not None and (args.model or args.weights):
         raise ConfigError("give --predictions, or --model/--weights, not both")
+    if args.update_card and not (args.weights and Path(args.weights).is_dir()):
+        raise ConfigError("--update-card needs --weights FOLDER (a local save_pretrained folder)")
     if args.predictions is not None:
         result = evaluate_predictions(
             args.predictions,
@@ -215,6 +223,10 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     print(format_result(result))
     if args.out is not None:
         print(f"wrote {write_result(result, args.out)}")
+    if args.update_card:
+        from .cards import write_model_card
+
+        print(f"wrote {write_model_card(model, result, args.weights)}")
     return 0
 
 
@@ -229,7 +241,7 @@ def _leaderboard_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]
         "version, frame count, internal consistency; a rejected file is named with the "
         "reason) and print Table III (model vs model, with FPS), Table IV (per illumination "
         "level and fusion setting; best bold, second underlined) and a ranking as Markdown. "
-        "--out DIR also writes leaderboard.md and CSV files.",
+        "--out DIR also writes leaderboard.md and CSV files, --html DIR a static web page.",
     )
     p.add_argument("results", nargs="+", type=Path, help="result JSON files (tomd evaluate --out)")
     p.add_argument("--split", default="test", help="the leaderboard's split (default test)")
@@ -238,6 +250,15 @@ def _leaderboard_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]
     )
     p.add_argument("--config", default="annotated", help="with --data: its config")
     p.add_argument("--out", type=Path, help="folder for leaderboard.md and CSV files")
+    p.add_argument(
+        "--html",
+        type=Path,
+        metavar="DIR",
+        help="also write a static site: DIR/index.html (sortable tables per level, charts, "
+        "the metric and how to submit; nothing fetched), the result files, and a README.md "
+        "for a Hugging Face static Space",
+    )
+    p.add_argument("--title", default="TOMD leaderboard", help="with --html: the page's title")
     p.set_defaults(func=_cmd_leaderboard)
 
 
@@ -251,6 +272,13 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
     if args.out is not None:
         for path in board.write(args.out):
             print(f"wrote {path}")
+    if args.html is not None:
+        from .site import write_leaderboard_site
+
+        site = write_leaderboard_site(
+            args.results, args.html, split=args.split, dataset=reference, title=args.title
+        )
+        print(f"wrote {site}")
     return 0
 
 
