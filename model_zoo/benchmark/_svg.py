@@ -81,9 +81,8 @@ def iou_lux_svg(series: Sequence[Series], *, title: str, width: int = 720) -> st
     Frames below 0.1 lx sit on the left edge; frames without lux or without a
     defined IoU are not drawn (the caller says how many).
     """
-    legend_h = 16 * len(series)
-    height = 300 + legend_h
     left, right, top, bottom = 56.0, width - 16.0, 24.0, 260.0
+    height = int(bottom + 56 + 16 * len(series))
 
     def fx(lux: float) -> float:
         lo, hi = math.log10(_LUX_MIN), math.log10(_LUX_MAX)
@@ -148,9 +147,8 @@ def level_bars_svg(
     series: Sequence[Series], levels: Sequence[str], *, title: str, width: int = 720
 ) -> str:
     """Pooled IoU (%) per illumination level, one bar per submission and level."""
-    legend_h = 16 * len(series)
-    height = 290 + legend_h
     left, right, top, bottom = 56.0, width - 16.0, 16.0, 240.0
+    height = int(bottom + 40 + 16 * len(series))
     group_w = (right - left) / max(len(levels), 1)
     bar_w = min(40.0, (group_w - 16.0) / max(len(series), 1))
 

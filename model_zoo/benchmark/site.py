@@ -52,6 +52,8 @@ _FUSION_LABEL: Final = {
     "baseline": "OFF-Net",
     "unknown": "-",
 }
+#: Filter labels where the table's label would not say enough.
+_FILTER_LABEL: Final = {"unknown": "not stated (predictions folders)"}
 _INPUT_LABEL: Final = {
     "rgb": "RGB",
     "sparse_depth": "D_s",
@@ -557,7 +559,7 @@ def _controls(levels: Sequence[str], fusions: Sequence[str]) -> str:
     )
     boxes = "".join(
         f'<label><input type="checkbox" name="fusion" value="{f}" checked> '
-        f"{esc(_FUSION_LABEL[f])}</label> "
+        f"{esc(_FILTER_LABEL.get(f, _FUSION_LABEL[f]))}</label> "
         for f in fusions
     )
     return (
@@ -630,7 +632,7 @@ def render_site(
             f = r["frames"][0]
             example = f"{f['sequence']}/{f['timestamp_ns']}"
             break
-    devices = sorted({r.device for r in rows})
+    devices = sorted({r.device for r in rows if r.device != "-"}) or ["no device (predictions)"]
     dataset_items = {
         "repository": ds.get("repository"),
         "format version": ds.get("format_version"),

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
+from huggingface_hub import ModelCard
 
 pytest.importorskip("torch")
 pytest.importorskip("matplotlib")
@@ -46,3 +47,20 @@ def test_demo_small(tmp_path, capsys):
         "iou_vs_lux.png",
     }
     assert (out / "leaderboard" / "leaderboard.md").is_file()
+    page = out / "leaderboard" / "index.html"
+    assert f"leaderboard page: {page}" in text
+    html = page.read_text()
+    for name in ("dmf_none_rgb_rgb", "dmf_mixed_rgb_rgdd"):
+        assert '<a class="card-link" href="cards/' in html
+        assert f"{name}.json" in {
+            p.name.split("-", 1)[1] for p in (page.parent / "results").iterdir()
+        }
+        card = ModelCard.load(out / "models" / name / "README.md")
+        result = json.loads((out / "results" / f"{name}.json").read_text())
+        ious = {
+            r.dataset_split: r.metric_value
+            for r in card.data.eval_results
+            if r.metric_type == "iou"
+        }
+        assert ious["test"] == round(100 * result["overall"]["iou"], 4)
+        assert set(ious) == {"test", "test_low", "test_medium", "test_high"}
