@@ -35,6 +35,7 @@ from typing import Any, Final
 
 import yaml
 
+from ._errors import SubmissionError
 from ._svg import PALETTE, Series, esc, iou_lux_svg, level_bars_svg
 from .evaluate import LEVELS, PREDICTIONS_MANIFEST, RESULT_VERSION
 from .leaderboard import LEVEL_TITLES, load_results
@@ -738,7 +739,8 @@ def write_leaderboard_site(
 
     Args:
         results: result JSON files (``tomd evaluate --out``).
-        out: the site's folder (created; files of an earlier site are overwritten).
+        out: the site's folder (created; files of the same names are overwritten,
+            nothing else is removed).
         split, dataset: the board's split and reference dataset identity, as for
             :func:`~model_zoo.benchmark.leaderboard.load_results`.
         title: the page's and the Space's title.
@@ -750,14 +752,19 @@ def write_leaderboard_site(
     Raises:
         SubmissionError / ResultFormatError: a result is rejected (the file and why).
     """
+    if not results:
+        raise SubmissionError("no results to put on the page")
     loaded = load_results(results, split=split, dataset=dataset)
+    # read first: an input may be one of the files written below (a rerun on the copies).
+    # Nothing else in `out` is removed: it may be a folder the user keeps other files in.
+    raw = [Path(p).read_bytes() for p in results]
     root = Path(out)
     (root / "results").mkdir(parents=True, exist_ok=True)
     result_hrefs: list[str | None] = []
     card_hrefs: list[str | None] = []
-    for i, (path, r) in enumerate(zip(results, loaded, strict=True)):
+    for i, (data, r) in enumerate(zip(raw, loaded, strict=True)):
         slug = f"{i:02d}-{_slug(str((r.get('submission') or {}).get('name', 'result')))}"
-        shutil.copyfile(path, root / "results" / f"{slug}.json")
+        (root / "results" / f"{slug}.json").write_bytes(data)
         result_hrefs.append(f"results/{slug}.json")
         card_hrefs.append(_card_href(r, root, slug))
     page = render_site(

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from model_zoo.benchmark import Confusion, write_leaderboard_site
+from model_zoo.benchmark import Confusion, SubmissionError, write_leaderboard_site
 from tomd_datasets.cli import main
 
 
@@ -278,3 +278,15 @@ def test_cli_html(site_results, tmp_path, capsys):
         "01-flipped-rows.json",
         "02-img_src_x_onerror_alert_1_quoted_td_table_script_alert_2_script.json",
     ]
+
+
+def test_rebuild_from_the_copies(site_results, tmp_path):
+    out = tmp_path / "s"
+    write_leaderboard_site(site_results["paths"], out)
+    copies = sorted((out / "results").iterdir())
+    before = [p.read_bytes() for p in copies]
+    index = write_leaderboard_site(copies, out)  # the inputs are the files it rewrites
+    assert [p.read_bytes() for p in sorted((out / "results").iterdir())] == before
+    assert "flipped-rows" in index.read_text()
+    with pytest.raises(SubmissionError, match="no results"):
+        write_leaderboard_site([], out)
