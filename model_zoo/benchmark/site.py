@@ -197,7 +197,6 @@ class _Col:
     title: str
     kind: str  # "text" | "num"
     mark: bool = False
-    header: bool = False  # the row's header cell (th scope=row)
 
 
 def _num_cell(value: float, mark: str, col: str) -> str:
@@ -262,7 +261,7 @@ def _by_iou(rows: Sequence[_Row], level: str) -> list[_Row]:
 
 
 _T3_COLS: Final = (
-    _Col("model", "Model", "text", header=True),
+    _Col("model", "Model", "text"),
     _Col("input1", "Input 1", "text"),
     _Col("input2", "Input 2", "text"),
     _Col("accuracy", "Accuracy (%)", "num", mark=True),
@@ -276,7 +275,7 @@ _T4_COLS: Final = (
     _Col("fusion", "Data fusion", "text"),
     _Col("input1", "Input 1", "text"),
     _Col("input2", "Input 2", "text"),
-    _Col("model", "Model", "text", header=True),
+    _Col("model", "Model", "text"),
     _Col("accuracy", "Accuracy (%)", "num", mark=True),
     _Col("precision", "Precision (%)", "num", mark=True),
     _Col("recall", "Recall (%)", "num", mark=True),
