@@ -61,6 +61,8 @@ class ModelSpec:
         paper: metrics the paper reports for this configuration (accuracy,
             IoU, F1 in per cent, FPS), keyed by illumination split
             (``"low"``, ``"medium"``, ``"high"``, ``"overall"``).
+        hub_id: a Hub repository with trained weights, when one is published
+            (the leaderboard page links a paper row's card to it).
     """
 
     name: str
@@ -73,6 +75,7 @@ class ModelSpec:
     kwargs: Mapping[str, Any] = field(default_factory=lambda: _EMPTY)
     tiny_kwargs: Mapping[str, Any] = field(default_factory=lambda: _EMPTY)
     paper: PaperMetrics = field(default_factory=lambda: _EMPTY)
+    hub_id: str | None = None
 
     def __post_init__(self) -> None:
         unknown = [k for k in self.inputs if k not in INPUTS]

@@ -54,7 +54,10 @@ def _train_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         help="train a registered model on a converted dataset (SGD, checkpoints, resume, DDP)",
         description="Train MODEL (see model_zoo.list_models()) on a split of a converted TOMD "
         "repository. Defaults are the paper's: SGD with momentum 0.9, lr 0.001, batch 40, "
-        "plus a poly schedule, weight decay 1e-4, horizontal flips and a brightness gain. "
+        "a backbone starting from torchvision's ImageNet ResNet-50 (timm/resnet50.tv_in1k, "
+        "fetched through the Hugging Face Hub once, then from its cache), plus a poly "
+        "schedule, weight decay 1e-4, horizontal flips and a brightness gain; mixed "
+        "precision on CUDA. "
         "Writes OUT/checkpoints/last.pt (each epoch and every --checkpoint-every steps), "
         "OUT/model (save_pretrained: config.json + model.safetensors) and OUT/train_log.json. "
         "Several GPUs: run the same command under `torchrun --nproc_per_node N` "
@@ -69,7 +72,26 @@ def _train_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         "--size", type=_size_arg, metavar="WxH", help="training resolution (default: stored)"
     )
     p.add_argument(
-        "--tiny", action="store_true", help="the model's tiny variant (small backbone; CPU)"
+        "--tiny",
+        action="store_true",
+        help="the model's tiny variant (small backbone; CPU); starts from random weights "
+        "unless --pretrained-backbone is given",
+    )
+    p.add_argument(
+        "--pretrained-backbone",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="start the backbone from ImageNet weights through the Hub (timm/resnet50.tv_in1k "
+        "for the paper's ResNet-50; timm's default weights for other backbones); default: on "
+        "for full-size DMF models, off with --tiny and for OFF-Net (no MiT weights exist)",
+    )
+    p.add_argument(
+        "--backbone-weights",
+        type=Path,
+        metavar="FILE",
+        help="the ImageNet weights from a local file instead of the Hub (safetensors, or a "
+        "torch .pth/.bin state dict of the plain timm/torchvision model; its classifier is "
+        "ignored, every other tensor must fit); implies --pretrained-backbone",
     )
     p.add_argument("--epochs", type=int, default=50, help="passes over the split (default 50)")
     p.add_argument("--max-steps", type=int, help="stop after this many steps in total")
@@ -77,7 +99,12 @@ def _train_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     p.add_argument("--lr", type=float, default=0.001, help="initial learning rate (0.001)")
     p.add_argument("--momentum", type=float, default=0.9, help="SGD momentum (0.9)")
     p.add_argument("--weight-decay", type=float, default=1e-4, help="weight decay (1e-4)")
-    p.add_argument("--schedule", choices=["poly", "constant"], default="poly", help="lr schedule")
+    p.add_argument(
+        "--schedule",
+        choices=["poly", "constant"],
+        default="poly",
+        help="lr schedule: poly, lr·(1 − step/steps)^0.9 (torch PolynomialLR), or constant",
+    )
     p.add_argument("--no-flip", action="store_true", help="no horizontal flips")
     p.add_argument(
         "--gain", type=_gain_arg, default=(0.8, 1.25), metavar="LO:HI", help="RGB gain range"
@@ -86,6 +113,13 @@ def _train_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     p.add_argument("--seed", type=int, default=0, help="init, order and augmentation seed")
     p.add_argument("--workers", type=int, default=0, help="DataLoader workers (default 0)")
     p.add_argument("--device", help="cpu, cuda, cuda:1 (default: GPU if any)")
+    p.add_argument(
+        "--amp",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="mixed precision on CUDA: autocast to bfloat16 (float16 with loss scaling on GPUs "
+        "without bfloat16); default on for CUDA; no effect on the CPU",
+    )
     p.add_argument("--checkpoint-every", type=int, default=0, help="also checkpoint every N steps")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoints/last.pt")
     p.add_argument("--limit", type=int, help="only the first N frames (smoke tests)")
@@ -114,6 +148,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
         momentum=args.momentum,
         weight_decay=args.weight_decay,
         schedule=args.schedule,
+        pretrained_backbone=args.pretrained_backbone,
+        backbone_weights=args.backbone_weights,
+        amp=args.amp,
         hflip=not args.no_flip,
         gain=None if args.no_gain else args.gain,
         seed=args.seed,
@@ -165,6 +202,12 @@ def _evaluate_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     p.add_argument("--name", help="submission name in tables (default: model / folder name)")
     p.add_argument("--out", type=Path, help="result JSON to write")
     p.add_argument("--save-predictions", type=Path, help="also write the predicted masks here")
+    p.add_argument(
+        "--update-card",
+        action="store_true",
+        help="with --weights FOLDER: write the result's per-illumination metrics into its "
+        "model card (README.md, text and the Hub's model-index)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_evaluate)
 
@@ -185,6 +228,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
     if args.predictions is not None and (args.model or args.weights):
         raise ConfigError("give --predictions, or --model/--weights, not both")
+    if args.update_card and not (args.weights and Path(args.weights).is_dir()):
+        raise ConfigError("--update-card needs --weights FOLDER (a local save_pretrained folder)")
     if args.predictions is not None:
         result = evaluate_predictions(
             args.predictions,
@@ -219,6 +264,10 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     print(format_result(result))
     if args.out is not None:
         print(f"wrote {write_result(result, args.out)}")
+    if args.update_card:
+        from .cards import write_model_card
+
+        print(f"wrote {write_model_card(model, result, args.weights)}")
     return 0
 
 
@@ -233,7 +282,7 @@ def _leaderboard_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]
         "version, frame count, internal consistency; a rejected file is named with the "
         "reason) and print Table III (model vs model, with FPS), Table IV (per illumination "
         "level and fusion setting; best bold, second underlined) and a ranking as Markdown. "
-        "--out DIR also writes leaderboard.md and CSV files.",
+        "--out DIR also writes leaderboard.md and CSV files, --html DIR a static web page.",
     )
     p.add_argument("results", nargs="+", type=Path, help="result JSON files (tomd evaluate --out)")
     p.add_argument("--split", default="test", help="the leaderboard's split (default test)")
@@ -242,6 +291,15 @@ def _leaderboard_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]
     )
     p.add_argument("--config", default="annotated", help="with --data: its config")
     p.add_argument("--out", type=Path, help="folder for leaderboard.md and CSV files")
+    p.add_argument(
+        "--html",
+        type=Path,
+        metavar="DIR",
+        help="also write a static site: DIR/index.html (sortable tables per level, charts, "
+        "the metric and how to submit; nothing fetched), the result files, and a README.md "
+        "for a Hugging Face static Space",
+    )
+    p.add_argument("--title", default="TOMD leaderboard", help="with --html: the page's title")
     p.set_defaults(func=_cmd_leaderboard)
 
 
@@ -257,6 +315,13 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
     if args.out is not None:
         for path in board.write(args.out):
             print(f"wrote {path}")
+    if args.html is not None:
+        from .site import write_leaderboard_site
+
+        site = write_leaderboard_site(
+            args.results, args.html, split=args.split, dataset=reference, title=args.title
+        )
+        print(f"wrote {site}")
     return 0
 
 

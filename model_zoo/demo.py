@@ -79,7 +79,15 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     import datasets
 
     import model_zoo
-    from model_zoo.benchmark import TrainConfig, evaluate_model, format_result, train, write_result
+    from model_zoo.benchmark import (
+        TrainConfig,
+        evaluate_model,
+        format_result,
+        train,
+        write_leaderboard_site,
+        write_model_card,
+        write_result,
+    )
     from model_zoo.benchmark.leaderboard import Leaderboard, load_results
     from tomd_datasets.dataset import ConvertOptions, convert
     from tomd_datasets.synth.world import SynthConfig
@@ -141,9 +149,13 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         )
         print("  " + format_result(res).replace("\n", "\n  "))
         results.append(write_result(res, out / "results" / f"{name}.json"))
+        write_model_card(
+            run.model, res, out / "models" / name, training_data="tomd demo: synthetic TOMD, train"
+        )
     print(f"[{steps}/{steps}] leaderboard and figures")
     board = Leaderboard(load_results(results))
     board.write(out / "leaderboard")
+    print(f"  leaderboard page: {write_leaderboard_site(results, out / 'leaderboard')}")
     print(board.table4())
     print()
     print(board.table3())
