@@ -129,8 +129,8 @@ def test_catf2_concatenates_f1_then_f2_and_trains(
     c, c_red = model.backbone.feature_info.channels()[-1], model.reduced_channels
     assert model.concat_f2
     assert not base.concat_f2
-    assert base.head.bottleneck[0].in_channels == c + 4 * c_red
-    assert model.head.bottleneck[0].in_channels == 2 * c + 4 * c_red
+    assert base.head.bottleneck.conv.in_channels == c + 4 * c_red
+    assert model.head.bottleneck.conv.in_channels == 2 * c + 4 * c_red
     captured = {}
     model.head.bottleneck.register_forward_hook(
         lambda mod, args, out: captured.update(concat=args[0])
@@ -145,7 +145,7 @@ def test_catf2_concatenates_f1_then_f2_and_trains(
     torch.testing.assert_close(captured["concat"][:, c : 2 * c], f2)
     # one SGD step: the bottleneck's F2 columns get a gradient and move
     model.train()
-    weight = model.head.bottleneck[0].weight
+    weight = model.head.bottleneck.conv.weight
     before = weight.detach().clone()
     opt = torch.optim.SGD(model.parameters(), lr=0.1)
     target = torch.randint(0, 2, (2, 64, 72), generator=torch.Generator().manual_seed(3))

@@ -115,6 +115,7 @@ def fresh_datasets_cache(tmp_path, monkeypatch):
     """A new datasets cache per run (a cached split prints no bar), bars back on afterwards."""
     import datasets
 
+    datasets.enable_progress_bars()  # another test's --quiet may have left them off
     runs = iter(range(100))
 
     def new_cache():
