@@ -69,7 +69,12 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 _DEMO_EPOCHS = 10
 # RGB only, the paper's best setting (mixed RGB + rgD_d) and early rgD_d fusion: on the
 # synthetic world early fusion is the row that beats RGB at low lux (see the README)
-_DEMO_MODELS = ("dmf_none_rgb_rgb", "dmf_mixed_rgb_rgdd", "dmf_early_rgdd_rgdd")
+_DEMO_MODELS = (
+    "dmf_none_rgb_rgb",
+    "dmf_cross_rgb_dd",
+    "dmf_mixed_rgb_rgdd",
+    "dmf_early_rgdd_rgdd",
+)
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -159,14 +164,16 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     print(board.table4())
     print()
     print(board.table3())
-    figures = _demo_figures(out, repo, results)
+    figures = _demo_figures(out, repo, results, cfg.image_size)
     print(f"  figures: {', '.join(str(f) for f in figures)}")
     took = time.perf_counter() - t0
     print(f"done in {took:.0f} s: data in {out}, leaderboard in {out / 'leaderboard'}")
     return 0
 
 
-def _demo_figures(out: Path, repo: Path, results: list[Path]) -> list[Path]:
+def _demo_figures(
+    out: Path, repo: Path, results: list[Path], image_size: tuple[int, int]
+) -> list[Path]:
     """Overlays (one test frame per level), LiDAR on the image, lux over time, IoU vs lux."""
     # heavy: matplotlib (figures), datasets, numpy
     import datasets
@@ -217,4 +224,7 @@ def _demo_figures(out: Path, repo: Path, results: list[Path]) -> list[Path]:
         series[name] = ((t - t.min()) / 1e9, lux)
     made.append(figures.lux_over_time(figdir / "lux_over_time.png", series))
     made.append(figures.iou_vs_lux(figdir / "iou_vs_lux.png", loaded))
+    # The camera model behind the synthetic images: one view under falling light, SNR vs lux.
+    made.append(figures.camera_lux_views(figdir / "camera_lux_views.png", size=image_size))
+    made.append(figures.camera_snr(figdir / "camera_snr.png", size=image_size))
     return made

@@ -270,12 +270,19 @@ def camera_lux_views(
 
 
 def camera_snr(
-    path: str | Path, *, lux: Sequence[float] | None = None, albedo: float = 0.18
+    path: str | Path,
+    *,
+    lux: Sequence[float] | None = None,
+    albedo: float = 0.18,
+    size: tuple[int, int] = (320, 180),
 ) -> Path:
-    """Image SNR of a grey card (``albedo``) against lux through the camera model."""
+    """Image SNR of a grey card (``albedo``) against lux through the camera model (at ``size``)."""
     levels = np.asarray(lux if lux is not None else np.logspace(-0.5, 5, 23), np.float64)
-    rec = [flat_patch_snr(float(v), ZED_X, albedo=albedo)[0] for v in levels]
-    raw = [flat_patch_snr(float(v), ZED_X, albedo=albedo, isp_denoise=False)[0] for v in levels]
+    rec = [flat_patch_snr(float(v), ZED_X, albedo=albedo, size=size)[0] for v in levels]
+    raw = [
+        flat_patch_snr(float(v), ZED_X, albedo=albedo, size=size, isp_denoise=False)[0]
+        for v in levels
+    ]
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6, 3.6))
     ax.axvspan(levels.min(), _LOW, color="tab:blue", alpha=0.08, label="low < 100 lx")

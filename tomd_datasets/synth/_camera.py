@@ -27,9 +27,11 @@ its maximum; below that the picture is simply underexposed.
 
 Every parameter of :class:`CameraModel` says where its value comes from. Where
 no public figure exists for the ZED X the value is a typical one for its sensor
-class and is marked *typical*; the two marked *calibrated* were tuned so that,
-in ``benchmarks/study_low_lux.py``, the RGB-only model loses what it loses on
+class and is marked *typical*; those marked *calibrated* were tuned so that,
+in ``benchmarks/study_low_lux.py``, the RGB-only model would lose what it loses on
 TOMD from medium to low light (paper Table IV: −11.6 IoU) — and nothing else.
+The calibration did not reach that drop: the defaults are the most degrading of
+the settings tried (see ``benchmarks/results/study_low_lux.json`` and the README).
 
 Synthetic images are usually far smaller than the sensor (320×180 for
 1920×1080). Each image pixel then stands for a block of sensor pixels: signal
@@ -114,7 +116,8 @@ class CameraModel:
             not published: *calibrated*.
         ae_key: auto-exposure target: the metered log-mean maps to this fraction of full scale.
         ae_gamma: the auto-exposure compensates only this power of a change in
-            light, as real AE loops do (bright scenes come out brighter, dark darker).
+            light, as real AE loops do (bright scenes come out brighter, dark
+            darker): *calibrated*.
         ae_reference_cd_m2: the scene luminance the AE maps exactly to ``ae_key``.
         flare: veiling glare as a fraction of the image's mean illuminance
             (ISO 9358 veiling-glare index of wide-angle lenses: 1–5 %), *typical* 0.03.
@@ -127,7 +130,7 @@ class CameraModel:
         chroma_denoise_px: chroma blur radius (sensor px) per doubling of gain
             above 4×, *typical* of ISP chroma NR (it grows with gain).
         chroma_suppress_gain: total gain above which the ISP lowers saturation
-            (halved at 4× this gain), *typical* ISP behaviour.
+            (halved at 4× this gain), as ISPs do at high gain: *calibrated*.
         vibration_blur: include motion blur from the drive (rotation, vibration).
         noise_block_px: sensor pixels per image pixel (along a side) over which
             noise is averaged when the image is smaller than the sensor. ``None``:
@@ -156,15 +159,15 @@ class CameraModel:
     frame_rate_hz: float = 60.0
     exposure_min_s: float = 20e-6
     analog_gain_max: float = 6.31
-    digital_gain_max: float = 4.0
+    digital_gain_max: float = 1.0
     ae_key: float = 0.18
-    ae_gamma: float = 0.8
+    ae_gamma: float = 0.6
     ae_reference_cd_m2: float = 150.0
     flare: float = 0.03
     sun_glare_k: float = 10.0
-    denoise_strength: float = 2.5
+    denoise_strength: float = 4.0
     chroma_denoise_px: float = 1.5
-    chroma_suppress_gain: float = 16.0
+    chroma_suppress_gain: float = 4.0
     vibration_blur: bool = True
     noise_block_px: float | None = 1.0
 

@@ -35,7 +35,7 @@ def test_demo_small(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "(a) low (0-100 lux)" in text
     assert "(d) summary" in text
-    for name in ("dmf_none_rgb_rgb", "dmf_mixed_rgb_rgdd"):
+    for name in ("dmf_none_rgb_rgb", "dmf_cross_rgb_dd", "dmf_mixed_rgb_rgdd"):
         assert (out / "models" / name / "model.safetensors").is_file()
         result = json.loads((out / "results" / f"{name}.json").read_text())
         assert set(result["by_illumination"]) == {"low", "medium", "high"}
@@ -45,6 +45,8 @@ def test_demo_small(tmp_path, capsys):
         "lidar_on_image.png",
         "lux_over_time.png",
         "iou_vs_lux.png",
+        "camera_lux_views.png",
+        "camera_snr.png",
     }
     assert (out / "leaderboard" / "leaderboard.md").is_file()
     page = out / "leaderboard" / "index.html"

@@ -35,13 +35,14 @@ def test_exposure_uses_time_then_analogue_then_digital_gain() -> None:
     dim = auto_exposure(np.full(10, 2.0), CAM)
     assert dim.time_s == pytest.approx(CAM.exposure_max_s)
     assert 1.0 < dim.analog_gain <= CAM.analog_gain_max
-    darker = auto_exposure(np.full(10, 1.0), CAM)
-    assert darker.analog_gain == pytest.approx(CAM.analog_gain_max)
+    cam = dataclasses.replace(CAM, digital_gain_max=4.0)
+    darker = auto_exposure(np.full(10, 0.3), cam)
+    assert darker.analog_gain == pytest.approx(cam.analog_gain_max)
     assert darker.digital_gain > 1.0
-    dark = auto_exposure(np.full(10, 1e-3), CAM)
+    dark = auto_exposure(np.full(10, 1e-3), cam)
     assert dark.underexposed
     assert not darker.underexposed
-    assert dark.gain == pytest.approx(CAM.analog_gain_max * CAM.digital_gain_max)
+    assert dark.gain == pytest.approx(cam.analog_gain_max * cam.digital_gain_max)
 
 
 def test_frame_rate_bounds_the_exposure() -> None:
