@@ -137,6 +137,9 @@ class Frame:
 
     ``index`` counts the sequence's LiDAR messages from 0 (dropped ones included),
     so it identifies the sweep in the recording whatever was dropped.
+    ``left_encoded`` / ``right_encoded`` are the images' recorded bytes (a
+    released PNG, a bag's ``CompressedImage``) when they decode to exactly
+    ``left`` / ``right`` (8-bit colour), else ``None``.
     """
 
     sequence: str
@@ -152,6 +155,8 @@ class Frame:
     gnss_timestamp_ns: int | None = None
     imu: ImuReading | None = None
     cmd_vel: Twist | None = None
+    left_encoded: bytes | None = None
+    right_encoded: bytes | None = None
 
 
 @dataclass
@@ -399,7 +404,7 @@ def _make_frame(
         rep.drop(DropReason.CORRUPT_CLOUD, str(err))
         return None
 
-    images: dict[Stream, tuple[Any, int] | None] = {}
+    images: dict[Stream, tuple[Any, int, bytes | None] | None] = {}
     for stream, none_reason, bad_reason in (
         (Stream.LEFT, DropReason.NO_LEFT_IMAGE, DropReason.CORRUPT_LEFT_IMAGE),
         (Stream.RIGHT, DropReason.NO_RIGHT_IMAGE, DropReason.CORRUPT_RIGHT_IMAGE),
@@ -414,7 +419,8 @@ def _make_frame(
             images[stream] = None
             continue
         try:
-            images[stream] = (cands[0].value(), cands[0].timestamp_ns)
+            pixels, encoded = cands[0].image()
+            images[stream] = (pixels, cands[0].timestamp_ns, encoded)
         except DecodeError as err:
             if required:
                 rep.drop(bad_reason, str(err))
@@ -467,6 +473,8 @@ def _make_frame(
         gnss_timestamp_ns=gfix[1] if gfix else None,
         imu=optional[Stream.IMU],
         cmd_vel=optional[Stream.CMD_VEL],
+        left_encoded=left[2],
+        right_encoded=right[2] if right else None,
     )
 
 

@@ -127,7 +127,12 @@ class Sample:
     LUX → float (lux); CMD_VEL → :class:`Twist`. Decoding is deferred so frame
     assembly pays only for the images it keeps.
 
-    Raises (from ``value()``):
+    An image that arrives encoded (a released PNG, a bag's ``CompressedImage``)
+    also offers ``image()``: the decoded pixels together with the recorded bytes
+    (``encoded`` is set), so a writer can store those bytes instead of
+    re-encoding; for other samples ``image()`` is ``(value(), None)``.
+
+    Raises (from ``value()`` / ``image()``):
         DecodeError: the payload is corrupt; the message names file and topic.
     """
 
@@ -135,6 +140,13 @@ class Sample:
     timestamp_ns: int
     topic: str
     decode: Callable[[], Any]
+    encoded: Callable[[], tuple[Any, bytes | None]] | None = None
 
     def value(self) -> Any:
         return self.decode()
+
+    def image(self) -> tuple[Any, bytes | None]:
+        """``(pixels, recorded bytes or None)``, decoding once."""
+        if self.encoded is None:
+            return self.decode(), None
+        return self.encoded()

@@ -35,7 +35,6 @@ from tokenize import TokenError
 from types import TracebackType
 from typing import Any
 
-import cv2
 import numpy as np
 import numpy.typing as npt
 
@@ -408,10 +407,19 @@ def _check_npy_size(path: Path) -> None:
 
 
 def _load_image(path: Path) -> npt.NDArray[np.uint8]:
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise DecodeError(f"{path}: image does not decode (corrupt or not an image)")
-    return np.asarray(cv2.cvtColor(img, cv2.COLOR_BGR2RGB), dtype=np.uint8)
+    return _load_image_encoded(path)[0]
+
+
+def _load_image_encoded(path: Path) -> tuple[npt.NDArray[np.uint8], bytes | None]:
+    """Pixels and, when they can be stored as they are, the file's own bytes (one read)."""
+    from tomd_datasets.sources._image import decode_encoded
+
+    try:
+        data = path.read_bytes()
+    except OSError as err:
+        raise DecodeError(f"{path}: image cannot be read ({err})") from err
+    img = decode_encoded(data, str(path))
+    return img.rgb, img.encoded
 
 
 def is_released_sequence(path: Path, topic_map: TopicMap | None = None) -> bool:
@@ -570,9 +578,16 @@ class ReleasedSource:
             loader: Callable[[Path], Any] = (
                 load_cloud_npy if stream is Stream.LIDAR else _load_image
             )
+            image = stream is not Stream.LIDAR
             for t, p in self._files[stream]:
                 if lo <= t < hi:
-                    yield Sample(stream, t, str(p), _bind(loader, p))
+                    yield Sample(
+                        stream,
+                        t,
+                        str(p),
+                        _bind(loader, p),
+                        _bind(_load_image_encoded, p) if image else None,
+                    )
             return
         times, values = self._rows[stream]
         topic = self.resolved[stream].topic

@@ -198,6 +198,15 @@ def decode_image_msg(msg: Any) -> npt.NDArray[np.uint8]:
     return img[:, :, :3]
 
 
+def _decode_compressed_encoded(msg: Any) -> tuple[npt.NDArray[np.uint8], bytes | None]:
+    """Pixels of a ``CompressedImage`` and its bytes, when they can be stored as they are."""
+    from tomd_datasets.sources._image import decode_encoded
+
+    data = np.asarray(msg.data, dtype=np.uint8).tobytes()
+    img = decode_encoded(data, f"compressed image ({msg.format!r}, {len(data)} bytes)")
+    return img.rgb, img.encoded
+
+
 def _decode_compressed(msg: Any) -> npt.NDArray[np.uint8]:
     buf = np.asarray(msg.data, dtype=np.uint8)
     img = cv2.imdecode(buf, cv2.IMREAD_COLOR) if buf.size else None
@@ -276,6 +285,7 @@ class BagSource:
         self.topics: list[TopicInfo] = []
         self.resolved: dict[Stream, TopicInfo] = {}
         self._decoders: dict[str, Callable[[bytes], Any]] = {}
+        self._encoders: dict[str, Callable[[bytes], Any]] = {}
         self._stamp_kind: dict[str, str] = {}
         self._tmpdir: tempfile.TemporaryDirectory[str] | None = None
 
@@ -328,6 +338,10 @@ class BagSource:
             )
             for stream, info in self.resolved.items():
                 self._decoders[info.topic] = self._make_decoder(stream, info)
+                if stream in (Stream.LEFT, Stream.RIGHT) and info.msgtype.endswith(
+                    "/CompressedImage"
+                ):
+                    self._encoders[info.topic] = self._make_encoded(info)
         except BaseException:
             self.close()
             raise
@@ -417,6 +431,13 @@ class BagSource:
             raise StreamError(f"{self.name}: lux topic {info.topic} ({mt}) has no numeric field")
         return lambda raw: _lux_value(getattr(msg(raw), field))
 
+    def _make_encoded(self, info: TopicInfo) -> Callable[[bytes], Any]:
+        """Decoder of a ``CompressedImage`` topic that also returns the recorded bytes."""
+        mt = info.msgtype
+        ts = self.reader.typestore
+        deser = ts.deserialize_cdr if self.reader.is2 else ts.deserialize_ros1
+        return lambda raw: _decode_compressed_encoded(deser(raw, mt))
+
     def _stamp(self, raw: bytes, msgtype: str, bag_time: int) -> int:
         kind = self._stamp_kind.get(msgtype)
         if kind is None:
@@ -481,11 +502,13 @@ class BagSource:
                 )
                 continue
             stamp = self._stamp(raw, conn.msgtype, int(bag_time))
+            enc = self._encoders.get(conn.topic)
             yield Sample(
                 stream,
                 stamp,
                 conn.topic,
                 _lazy(self._decoders[conn.topic], raw, self.name, conn.topic, stamp),
+                None if enc is None else _lazy(enc, raw, self.name, conn.topic, stamp),
             )
 
 
