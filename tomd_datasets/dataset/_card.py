@@ -15,7 +15,7 @@ from typing import Any
 from tomd_datasets.dataset import schema
 from tomd_datasets.errors import DatasetError
 
-__all__ = ["card_yaml", "render_card", "template_dir"]
+__all__ = ["card_data", "card_yaml", "render_card", "template_dir"]
 
 _PLACEHOLDER = re.compile(r"\{\{(\w+)\}\}")
 
@@ -67,43 +67,73 @@ def _size_category(n: int) -> str:
     return "100K<n<1M"
 
 
-def card_yaml(info: dict[str, Any], static: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The card's front matter as a dict (static pieces, then the generated keys)."""
-    out: dict[str, Any] = dict(static or {})
-    out["license"] = info["settings"]["license"]
-    out["tomd_format_version"] = info["format_version"]
+def card_data(info: dict[str, Any], static: dict[str, Any] | None = None) -> Any:
+    """The card's metadata as ``huggingface_hub.DatasetCardData``.
+
+    The static keys (``loading_script/card_metadata.yaml``) come first, then
+    the generated ones; ``configs:`` is written by ``datasets``'
+    ``MetadataConfigs`` and ``dataset_info:`` by ``DatasetInfosDict`` (features,
+    ``SplitDict`` sizes), so the YAML is what ``datasets`` itself writes.
+    """
+    import datasets
+    from datasets.info import DatasetInfo, DatasetInfosDict
+    from datasets.splits import SplitDict, SplitInfo
+    from datasets.utils.metadata import MetadataConfigs
+    from huggingface_hub import DatasetCardData
+
+    fields: dict[str, Any] = dict(static or {})
+    fields["license"] = info["settings"]["license"]
+    fields["tomd_format_version"] = info["format_version"]
     total = sum(
         sum(s["num_examples"] for s in c["splits"].values())
         for name, c in info["configs"].items()
         if name != schema.SEQUENCES
     ) or sum(s["num_examples"] for c in info["configs"].values() for s in c["splits"].values())
-    out["size_categories"] = [_size_category(total)]
-    configs = []
-    infos = []
+    fields["size_categories"] = [_size_category(total)]
+    data = DatasetCardData(**fields)
+    configs: dict[str, dict[str, Any]] = {}
+    infos: dict[str, Any] = {}
     for name, c in info["configs"].items():
-        data_files = []
-        for split, groups in ((s, v["groups"]) for s, v in c["splits"].items()):
-            globs = [schema.group_glob(name, g) for g in groups]
-            data_files.append({"split": split, "path": globs[0] if len(globs) == 1 else globs})
-        entry: dict[str, Any] = {"config_name": name, "data_files": data_files}
+        data_files = [
+            {"split": split, "path": v["patterns"][0] if len(v["patterns"]) == 1 else v["patterns"]}
+            for split, v in c["splits"].items()
+        ]
+        entry: dict[str, Any] = {"data_files": data_files}
         if name == info["default_config"]:
             entry["default"] = True
-        configs.append(entry)
-        infos.append(
-            {
-                "config_name": name,
-                "features": schema.features(name)._to_yaml_list(),
-                "splits": [
-                    {"name": s, "num_bytes": v["num_bytes"], "num_examples": v["num_examples"]}
-                    for s, v in c["splits"].items()
-                ],
-                "download_size": c["download_size"],
-                "dataset_size": c["dataset_size"],
-            }
+        configs[name] = entry
+        splits = SplitDict()
+        for s, v in c["splits"].items():
+            splits.add(SplitInfo(name=s, num_bytes=v["num_bytes"], num_examples=v["num_examples"]))
+        infos[name] = DatasetInfo(
+            features=datasets.Features(schema.features(name)),
+            splits=splits,
+            download_size=c["download_size"],
+            dataset_size=c["dataset_size"],
         )
-    out["configs"] = configs
-    out["dataset_info"] = infos
+    MetadataConfigs(configs).to_dataset_card_data(data)
+    DatasetInfosDict(infos).to_dataset_card_data(data)
+    return data
+
+
+def card_yaml(info: dict[str, Any], static: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The card's front matter as a dict (what :func:`card_data` holds)."""
+    out: dict[str, Any] = card_data(info, static).to_dict()
     return out
+
+
+def _pass_through(info: dict[str, Any]) -> str:
+    """``left: 90 of 90 images are the recorded bytes; right: ...``."""
+    pt = info.get("pass_through", {})
+    parts = []
+    for col in (schema.LEFT, schema.RIGHT):
+        stored = pt.get("stored", {}).get(col, 0)
+        if stored:
+            passed = pt.get("passed", {}).get(col, 0)
+            parts.append(f"`{col}`: {passed} of {stored} images are the recorded bytes")
+    if not info["settings"].get("pass_through", True):
+        parts.append("pass-through was switched off: every image was re-encoded")
+    return "; ".join(parts) + "." if parts else "no images."
 
 
 def _table(header: list[str], rows: list[list[Any]]) -> str:
@@ -119,10 +149,11 @@ def render_card(info: dict[str, Any], *, repo: str = "tomd") -> str:
         DatasetError: the template is missing or names an unknown placeholder.
     """
     import yaml
+    from huggingface_hub import DatasetCard
 
     tdir = template_dir()
     static = yaml.safe_load((tdir / "card_metadata.yaml").read_text(encoding="utf-8")) or {}
-    front = yaml.safe_dump(card_yaml(info, static), sort_keys=False, allow_unicode=True, width=100)
+    data = card_data(info, static)
     configs_rows = []
     split_rows = []
     for name, c in info["configs"].items():
@@ -138,7 +169,15 @@ def render_card(info: dict[str, Any], *, repo: str = "tomd") -> str:
             ]
         )
         for s, v in c["splits"].items():
-            split_rows.append([f"`{name}`", f"`{s}`", v["num_examples"], " + ".join(v["groups"])])
+            split_rows.append(
+                [
+                    f"`{name}`",
+                    f"`{s}`",
+                    v["num_examples"],
+                    len(v["files"]),
+                    ", ".join(f"`{p}`" for p in v["patterns"]),
+                ]
+            )
     notes = [*info.get("notes", [])]
     for c in info["configs"].values():
         notes += c.get("notes", [])
@@ -169,7 +208,8 @@ def render_card(info: dict[str, Any], *, repo: str = "tomd") -> str:
         "completion": info["settings"]["completion"],
         "license": info["settings"]["license"],
         "configs_table": _table(["config", "splits", "frames"], configs_rows),
-        "splits_table": _table(["config", "split", "frames", "stored as"], split_rows),
+        "splits_table": _table(["config", "split", "frames", "files", "data_files"], split_rows),
+        "pass_through": _pass_through(info),
         "notes": "\n".join(f"- {n}" for n in notes) if notes else "",
         "columns_table": _table(["column", "content"], cols),
         "sources_table": _table(
@@ -195,4 +235,5 @@ def render_card(info: dict[str, Any], *, repo: str = "tomd") -> str:
             raise DatasetError(f"{tdir / 'card_template.md'}: unknown placeholder {{{{{key}}}}}")
         return str(values[key])
 
-    return f"---\n{front}---\n\n{_PLACEHOLDER.sub(fill, text)}"
+    card = DatasetCard(f"---\n{data.to_yaml()}\n---\n\n{_PLACEHOLDER.sub(fill, text)}")
+    return str(card)

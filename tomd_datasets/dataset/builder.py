@@ -1,22 +1,19 @@
-"""The ``datasets`` builder that turns recordings into rows, one shard at a time.
+"""The ``datasets`` builder that defines a TOMD row, one shard of frames at a time.
 
 A *shard* is one sequence's LiDAR frames in one time window. Turning a shard
 into rows is a pure function, :func:`generate_rows`, of a :class:`ShardSpec`
 (the source, the window, the settings): the same spec gives the same rows in
-the same order on any machine, so a cluster engine can run the shards that
-:func:`plan_shards` lists anywhere and concatenate them in list order.
-
-:class:`TomdFrames` is a ``datasets.GeneratorBasedBuilder`` whose one split,
-``frames``, lists the shards in ``gen_kwargs``: ``download_and_prepare(...,
-num_proc=N)`` then shards the work over N processes with ``datasets``' own
-sharded generation (contiguous runs of shards per process, output in list
-order). Memory per worker stays bounded: frames are assembled in a streaming
-fashion and ``datasets`` flushes every ``writer_batch_size`` rows.
+the same order on any machine. ``tomd convert`` runs it per shard
+(:mod:`.shard`) and writes the rows with :func:`row_features`, the features
+:class:`TomdFrames` declares, so the builder stays the definition of a row.
 
 Per frame (see :func:`frame_row`): D_s = ``project_to_depth(cloud, calib)``,
 D_d = IP_Basic ``fill_in_fast`` (or ``fill_in_multiscale``), both stored as
 uint16 PNG of metres × 256; the mask decoded from the matched annotation;
-illumination from lux.
+illumination from lux. Left and right images that arrived encoded (a released
+PNG, a bag's ``CompressedImage``) are stored as their own bytes after the
+decode check (*pass-through*); raw images are PNG-encoded with
+:data:`PNG_SETTINGS` (see ``benchmarks/bench_png.py``).
 
 This module imports ``datasets`` at module level: import it only when building.
 """
@@ -24,7 +21,6 @@ This module imports ``datasets`` at module level: import it only when building.
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,7 +31,6 @@ import datasets
 import numpy as np
 import numpy.typing as npt
 
-from tomd_datasets._io import atomic_write_text
 from tomd_datasets.dataset import schema
 from tomd_datasets.errors import AnnotationError, DatasetError, DecodeError
 from tomd_datasets.frames import Frame, FrameReport, FrameTolerances, match_annotations
@@ -45,6 +40,7 @@ from tomd_datasets.sources.topicmap import TopicMap
 
 __all__ = [
     "FRAMES_SPLIT",
+    "PNG_SETTINGS",
     "FrameSettings",
     "ShardReport",
     "ShardSpec",
@@ -55,6 +51,7 @@ __all__ = [
     "frame_row",
     "generate_rows",
     "plan_shards",
+    "row_features",
 ]
 
 #: The one split of the frames builder.
@@ -62,6 +59,15 @@ FRAMES_SPLIT = "frames"
 #: Rows ``datasets`` buffers per worker before writing (bounded memory: a
 #: full-size row is ~5-10 MB of PNGs).
 WRITER_BATCH_SIZE = 16
+
+#: PNG encoder settings per kind of column: (zlib level, ``IMWRITE_PNG_STRATEGY_*``).
+#: Chosen from ``benchmarks/bench_png.py`` on full-size synthetic frames (bright
+#: and noisy low-light): lossless always; see the README's numbers.
+PNG_SETTINGS: dict[str, tuple[int, int]] = {
+    "colour": (1, cv2.IMWRITE_PNG_STRATEGY_RLE),
+    "depth": (1, cv2.IMWRITE_PNG_STRATEGY_DEFAULT),
+    "mask": (1, cv2.IMWRITE_PNG_STRATEGY_RLE),
+}
 
 Completion = Literal["fast", "multiscale"]
 
@@ -81,9 +87,9 @@ class FrameSettings:
             frame's LiDAR or left-image stamp.
         keep: ``all`` rows for every frame, or only ``annotated`` frames (when
             only the annotated configs are written; skips the depth work).
-        right: store the right image too.
-        png_level: zlib level of the PNG encoder (0-9); 1 is fast and
-            close in size to 9 for camera images (see benchmarks).
+        right: store the right image too (else the column is null).
+        pass_through: store left/right images that arrived encoded as their
+            own bytes (after a decode check) instead of re-encoding them.
         tolerances: frame assembly tolerances.
     """
 
@@ -94,7 +100,7 @@ class FrameSettings:
     annotation_tolerance_ns: int = 1_000_000
     keep: Literal["all", "annotated"] = "all"
     right: bool = True
-    png_level: int = 1
+    pass_through: bool = True
     tolerances: FrameTolerances = field(default_factory=FrameTolerances)
 
     def calib(self) -> Calibration:
@@ -107,6 +113,15 @@ class ShardSpec:
 
     ``None`` bounds are open (the first and last window of a sequence), so no
     frame is lost to a stamp outside the recording's nominal span.
+
+    Attributes:
+        index: the shard's number in the whole conversion.
+        window: the window's number within its sequence.
+        first_index: LiDAR messages of the sequence stamped before the window
+            (the ``frame_index`` of the window's first sweep).
+        labels: annotation file → split id (0 train, 1 validation, 2 test),
+            decided by the plan for every annotation key of the sequence.
+        frames: LiDAR messages stamped in the window (for progress; planned).
     """
 
     source: SourceSpec
@@ -116,6 +131,10 @@ class ShardSpec:
     stop_ns: int | None
     settings: FrameSettings
     topic_map: TopicMap | None = None
+    window: int = 0
+    first_index: int = 0
+    labels: tuple[tuple[str, int], ...] = ()
+    frames: int = 0
 
 
 @dataclass
@@ -127,6 +146,8 @@ class ShardReport:
     frames: FrameReport
     rows: int = 0
     matched: list[str] = field(default_factory=list)
+    pieces: list[dict[str, Any]] = field(default_factory=list)
+    pass_through: dict[str, int] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -135,6 +156,8 @@ class ShardReport:
             "rows": self.rows,
             "frames": self.frames.to_dict(),
             "matched_annotations": sorted(self.matched),
+            "pieces": list(self.pieces),
+            "pass_through": dict(sorted(self.pass_through.items())),
         }
 
     @staticmethod
@@ -150,7 +173,13 @@ class ShardReport:
             decode_errors=list(f["decode_errors"]),
         )
         return ShardReport(
-            int(d["shard"]), str(d["sequence"]), rep, int(d["rows"]), list(d["matched_annotations"])
+            int(d["shard"]),
+            str(d["sequence"]),
+            rep,
+            int(d["rows"]),
+            list(d["matched_annotations"]),
+            list(d.get("pieces", [])),
+            dict(d.get("pass_through", {})),
         )
 
 
@@ -162,38 +191,76 @@ def plan_shards(
     *,
     first_shard: int = 0,
     topic_map: TopicMap | None = None,
+    lidar_stamps: Sequence[int] | None = None,
+    labels: tuple[tuple[str, int], ...] = (),
 ) -> list[ShardSpec]:
     """Cut a source's time span into windows of ``window_ns`` (first and last open-ended).
 
     Windows depend on the span and ``window_ns`` only, never on the number of
-    workers, so the rows do not either.
+    workers, so the rows do not either. ``lidar_stamps`` (every LiDAR stamp
+    of the source) give each window its ``first_index`` and frame count.
     """
     start, end = span
     n = max(1, -(-(end - start + 1) // window_ns))
+    stamps = np.sort(np.asarray(lidar_stamps if lidar_stamps is not None else [], np.int64))
     out = []
     for k in range(n):
         lo = None if k == 0 else start + k * window_ns
         hi = None if k == n - 1 else start + (k + 1) * window_ns
-        out.append(ShardSpec(source, source.name, first_shard + k, lo, hi, settings, topic_map))
+        a = 0 if lo is None else int(np.searchsorted(stamps, lo, side="left"))
+        b = len(stamps) if hi is None else int(np.searchsorted(stamps, hi, side="left"))
+        out.append(
+            ShardSpec(
+                source,
+                source.name,
+                first_shard + k,
+                lo,
+                hi,
+                settings,
+                topic_map,
+                window=k,
+                first_index=a,
+                labels=labels,
+                frames=b - a,
+            )
+        )
     return out
 
 
 # -- encoding ------------------------------------------------------------------------------
 
 
-def encode_png(img: npt.NDArray[Any], level: int = 1) -> bytes:
+def encode_png(
+    img: npt.NDArray[Any], level: int = 1, strategy: int = cv2.IMWRITE_PNG_STRATEGY_DEFAULT
+) -> bytes:
     """Lossless PNG of an H×W×3 uint8 RGB, H×W uint8 or H×W uint16 image."""
     px: npt.NDArray[Any] = cv2.cvtColor(img, cv2.COLOR_RGB2BGR) if img.ndim == 3 else img
-    ok, buf = cv2.imencode(".png", px, [cv2.IMWRITE_PNG_COMPRESSION, int(level)])
+    params = [cv2.IMWRITE_PNG_COMPRESSION, int(level), cv2.IMWRITE_PNG_STRATEGY, int(strategy)]
+    ok, buf = cv2.imencode(".png", px, params)
     if not ok:  # pragma: no cover - cv2 encodes every uint8/uint16 array
         raise DatasetError(f"PNG encoding failed for a {img.shape} {img.dtype} image")
     return buf.tobytes()
 
 
-def encode_depth_png(depth: npt.NDArray[np.floating[Any]], level: int = 1) -> bytes:
+def _png(img: npt.NDArray[Any], kind: str) -> bytes:
+    level, strategy = PNG_SETTINGS[kind]
+    return encode_png(img, level, strategy)
+
+
+def encode_depth_png(depth: npt.NDArray[np.floating[Any]], level: int | None = None) -> bytes:
     """Depth in metres → uint16 PNG of ``round(d × 256)`` (0 = none; clipped at 255.99 m)."""
     q = np.clip(np.rint(np.asarray(depth, np.float64) * schema.DEPTH_SCALE), 0, 65535)
-    return encode_png(q.astype(np.uint16), level)
+    lvl, strategy = PNG_SETTINGS["depth"]
+    return encode_png(q.astype(np.uint16), lvl if level is None else level, strategy)
+
+
+def _camera_image(
+    pixels: npt.NDArray[np.uint8], encoded: bytes | None, settings: FrameSettings
+) -> tuple[dict[str, Any], bool]:
+    """An ``Image`` value: the recorded bytes (pass-through) or a fresh PNG."""
+    if encoded is not None and settings.pass_through:
+        return {"bytes": encoded, "path": None}, True
+    return {"bytes": _png(pixels, "colour"), "path": None}, False
 
 
 def _vec(v: Sequence[float], names: str) -> dict[str, float]:
@@ -207,8 +274,12 @@ def frame_row(
     mask_path: Path | None,
     *,
     calibration_json: str | None = None,
+    pass_through: dict[str, int] | None = None,
 ) -> dict[str, Any]:
-    """One frame as a row of the ``sequences`` schema (see :mod:`.schema`).
+    """One frame as a row (see :mod:`.schema`; column order as :func:`row_features`).
+
+    ``pass_through`` (when given) counts, per image column, the images stored
+    as their recorded bytes.
 
     Raises:
         CalibrationError: the left image is not the size the calibration's K is for.
@@ -232,8 +303,7 @@ def frame_row(
                 f"{mask_path}: mask is {mask.shape[1]}x{mask.shape[0]} but the left image "
                 f"of frame {frame.timestamp_ns} in {frame.sequence} is {w}x{h}"
             )
-        mask_png = {"bytes": encode_png(mask.astype(np.uint8), settings.png_level), "path": None}
-    lvl = settings.png_level
+        mask_png = {"bytes": _png(mask.astype(np.uint8), "mask"), "path": None}
     # classify the lux as stored (float32), so that a reader recomputing the
     # level from the column never disagrees at a bin edge
     lux = None if frame.lux is None else float(np.float32(frame.lux))
@@ -242,20 +312,24 @@ def frame_row(
         schema.FRAME_INDEX: frame.index,
         schema.TIMESTAMP: frame.timestamp_ns,
         schema.LEFT_TIMESTAMP: frame.left_timestamp_ns,
-        schema.LEFT: {"bytes": encode_png(frame.left, lvl), "path": None},
     }
-    if settings.right:
+    row[schema.LEFT], passed = _camera_image(frame.left, frame.left_encoded, settings)
+    row[schema.RIGHT_TIMESTAMP] = None
+    row[schema.RIGHT] = None
+    if pass_through is not None:
+        pass_through[schema.LEFT] = pass_through.get(schema.LEFT, 0) + int(passed)
+    if settings.right and frame.right is not None:
         row[schema.RIGHT_TIMESTAMP] = frame.right_timestamp_ns
-        row[schema.RIGHT] = (
-            {"bytes": encode_png(frame.right, lvl), "path": None}
-            if frame.right is not None
-            else None
-        )
+        row[schema.RIGHT], passed = _camera_image(frame.right, frame.right_encoded, settings)
+        if pass_through is not None:
+            pass_through[schema.RIGHT] = pass_through.get(schema.RIGHT, 0) + int(passed)
+            stored = f"{schema.RIGHT}_stored"
+            pass_through[stored] = pass_through.get(stored, 0) + 1
     g, imu, cmd = frame.gnss, frame.imu, frame.cmd_vel
     row.update(
         {
-            schema.SPARSE_DEPTH: {"bytes": encode_depth_png(sparse, lvl), "path": None},
-            schema.DENSE_DEPTH: {"bytes": encode_depth_png(dense, lvl), "path": None},
+            schema.SPARSE_DEPTH: {"bytes": encode_depth_png(sparse), "path": None},
+            schema.DENSE_DEPTH: {"bytes": encode_depth_png(dense), "path": None},
             schema.MASK: mask_png,
             schema.LUX: lux,
             schema.ILLUMINATION: -1 if lux is None else int(illumination_index(lux)),
@@ -322,13 +396,12 @@ class _AnnotationIndex:
 
 def generate_rows(
     shard: ShardSpec, report: ShardReport | None = None
-) -> Iterator[tuple[str, dict[str, Any]]]:
-    """The rows of one shard, as ``(key, row)``, in LiDAR time order.
+) -> Iterator[tuple[str, dict[str, Any], Path | None]]:
+    """The rows of one shard, as ``(key, row, annotation file or None)``, in LiDAR order.
 
     A pure function of ``shard``: the same spec gives the same rows. ``key``
-    is ``<sequence>/<LiDAR stamp>``. ``frame_index`` counts LiDAR messages
-    from the start of the *window* (its offset is added when shards are
-    joined, from the windows' reports).
+    is ``<sequence>/<LiDAR stamp>``; ``frame_index`` counts the sequence's
+    LiDAR messages from its start (``shard.first_index`` for the window's first).
 
     Raises:
         SourceError, CalibrationError, AnnotationError, GeometryError: as the
@@ -355,6 +428,7 @@ def generate_rows(
             report=rep.frames,
             start_ns=shard.start_ns,
             stop_ns=shard.stop_ns,
+            first_index=shard.first_index,
         ):
             stamps = (frame.timestamp_ns, frame.left_timestamp_ns)
             cands = ann.near(stamps, tol)
@@ -369,9 +443,21 @@ def generate_rows(
                 continue
             if mask_path is not None:
                 rep.matched.append(str(mask_path))
-            row = frame_row(frame, calib, s, mask_path, calibration_json=calib_json)
+            row = frame_row(
+                frame,
+                calib,
+                s,
+                mask_path,
+                calibration_json=calib_json,
+                pass_through=rep.pass_through,
+            )
             rep.rows += 1
-            yield f"{shard.sequence}/{frame.timestamp_ns}", row
+            yield f"{shard.sequence}/{frame.timestamp_ns}", row, mask_path
+
+
+def row_features() -> datasets.Features:
+    """The features of every stored row (the schema all configs share)."""
+    return schema.features(schema.SEQUENCES)
 
 
 # -- the datasets builder ------------------------------------------------------------------
@@ -383,18 +469,18 @@ class TomdFramesConfig(datasets.BuilderConfig):  # type: ignore[misc]
 
     Attributes:
         shards: the work, in output order (see :func:`plan_shards`).
-        right: whether rows carry the right image (the ``sequences`` schema).
-        report_dir: where each shard's :class:`ShardReport` is written as JSON
-            once the shard is done (``shard-00000.json``); empty: not written.
     """
 
     shards: tuple[ShardSpec, ...] = ()
-    right: bool = True
-    report_dir: str = ""
 
 
 class TomdFrames(datasets.GeneratorBasedBuilder):  # type: ignore[misc]
-    """Every selected frame of the given shards, in one ``frames`` split."""
+    """Every selected frame of the given shards, in one ``frames`` split.
+
+    ``tomd convert`` does not run it through ``download_and_prepare`` (the
+    shards write their Parquet pieces themselves, once); it is the definition
+    of a row that a ``datasets`` user can also run directly.
+    """
 
     BUILDER_CONFIG_CLASS = TomdFramesConfig
     VERSION = datasets.Version(f"{schema.FORMAT_VERSION}.0")
@@ -402,30 +488,18 @@ class TomdFrames(datasets.GeneratorBasedBuilder):  # type: ignore[misc]
     config: TomdFramesConfig
 
     def _info(self) -> datasets.DatasetInfo:
-        cfg = schema.SEQUENCES if self.config.right else schema.ANNOTATED
-        return datasets.DatasetInfo(
-            description="TOMD frames (intermediate of tomd convert)",
-            features=schema.features(cfg),
-        )
+        return datasets.DatasetInfo(description="TOMD frames", features=row_features())
 
     def _split_generators(self, dl_manager: Any) -> list[datasets.SplitGenerator]:
         return [
             datasets.SplitGenerator(
-                name=FRAMES_SPLIT,
-                gen_kwargs={
-                    "shards": list(self.config.shards),
-                    "report_dir": self.config.report_dir,
-                },
+                name=FRAMES_SPLIT, gen_kwargs={"shards": list(self.config.shards)}
             )
         ]
 
     def _generate_examples(  # type: ignore[override]
-        self, shards: list[ShardSpec], report_dir: str
+        self, shards: list[ShardSpec]
     ) -> Iterator[tuple[str, dict[str, Any]]]:
         for shard in shards:
-            rep = ShardReport(shard.index, shard.sequence, FrameReport(shard.sequence))
-            yield from generate_rows(shard, rep)
-            if report_dir:
-                path = Path(report_dir) / f"shard-{shard.index:05d}.json"
-                os.makedirs(path.parent, exist_ok=True)
-                atomic_write_text(path, json.dumps(rep.to_dict(), indent=1))
+            for key, row, _ in generate_rows(shard):
+                yield key, row

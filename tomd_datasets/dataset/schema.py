@@ -12,12 +12,22 @@ Layout of a repository (``DIR`` is what ``tomd convert --out`` writes and what
     DIR/README.md                                  the dataset card (YAML + prose)
     DIR/tomd_info.json                             format version, settings, accounting,
                                                    split sizes, sha256 of every data file
-    DIR/data/<config>/<group>-00000-of-00004.parquet
+    DIR/data/<sequence>/w<window>-<group>-<part>.parquet
 
-A *group* is a set of rows stored together; a split is one or more groups.
-For the annotated configs the test split is the union of ``test_low``,
-``test_medium``, ``test_high`` (and ``test_unknown`` for frames without lux),
-so the lux splits are stored once and ``test`` lists their files.
+Every stored frame is in exactly one file. A file holds one time window of one
+sequence and one *group*: ``unlabelled``, or ``<split>-<level>`` for labelled
+frames, with ``split`` the frame's random split (train / validation / test,
+decided by the plan from the annotation keys) and ``level`` its illumination
+(low / medium / high / unknown). The configs are sets of ``data_files`` over
+the same files:
+
+- ``annotated``: ``train`` = every ``*-train-*`` file, ...; ``test_low`` =
+  every ``*-test-low-*`` file; ``test`` = every ``*-test-*`` file;
+- ``annotated_by_sequence``: the labelled files of whole sequences per split,
+  and its ``test_<level>`` the test sequences' ``*-<level>-*`` files;
+- ``sequences``: every file of a sequence (labelled and unlabelled), one split
+  per sequence; rows come window by window, grouped by file within a window
+  (sort by ``frame_index`` for time order).
 
 Version policy: ``FORMAT_VERSION`` is ``MAJOR.MINOR``. A minor bump only adds
 (optional columns, metadata keys); any reader of the same major reads it. A
@@ -77,21 +87,25 @@ __all__ = [
     "TEST_UNKNOWN",
     "TIMESTAMP",
     "TRAIN",
+    "UNKNOWN_LEVEL",
+    "UNLABELLED",
     "VALIDATION",
     "WORK_DIR",
     "features",
-    "group_glob",
     "is_incomplete_card",
+    "labelled_group",
     "parse_version",
-    "shard_path",
+    "piece_glob",
+    "piece_path",
+    "sequence_dir",
     "split_name",
 ]
 
 # -- version -----------------------------------------------------------------------------
 
 #: The format this package writes (``MAJOR.MINOR``, see the module docstring).
-FORMAT_VERSION: Final = "1.0"
-FORMAT_MAJOR: Final = 1
+FORMAT_VERSION: Final = "2.0"
+FORMAT_MAJOR: Final = 2
 #: The package requirement that reads :data:`FORMAT_VERSION` (recorded in every repository).
 REQUIRES: Final = "tomd-datasets>=0.1"
 
@@ -141,14 +155,32 @@ def is_incomplete_card(text: str) -> bool:
     return f"\n{INCOMPLETE_KEY}: true\n" in text[:512]
 
 
-def shard_path(config: str, group: str, index: int, count: int) -> str:
-    """Repository-relative path of one Parquet shard (POSIX separators)."""
-    return f"{DATA_DIR}/{config}/{group}-{index:05d}-of-{count:05d}.parquet"
+#: Group of the frames without a mask (stored only when ``sequences`` is written).
+UNLABELLED: Final = "unlabelled"
+#: Illumination level of a labelled file whose frames have no lux reading.
+UNKNOWN_LEVEL: Final = "unknown"
 
 
-def group_glob(config: str, group: str) -> str:
-    """The ``data_files`` pattern of one group (matches only that group's shards)."""
-    return f"{DATA_DIR}/{config}/{group}-*.parquet"
+def labelled_group(split: str, level: str) -> str:
+    """Group name of labelled frames of one random split and illumination level."""
+    return f"{split}-{level}"
+
+
+def sequence_dir(sequence: str) -> str:
+    """The folder under ``data/`` of one sequence's files."""
+    return f"{DATA_DIR}/{split_name(sequence)}"
+
+
+def piece_path(sequence: str, window: int, group: str, part: int) -> str:
+    """Repository-relative path of one Parquet file (POSIX separators)."""
+    return f"{sequence_dir(sequence)}/w{window:05d}-{group}-{part:03d}.parquet"
+
+
+def piece_glob(sequence: str | None, infix: str) -> str:
+    """``data_files`` pattern of the files of ``sequence`` (``None``: all) whose name has
+    ``-<infix>-`` (a split, a level or a group); ``infix`` ``""`` matches every file."""
+    folder = f"{DATA_DIR}/*" if sequence is None else sequence_dir(sequence)
+    return f"{folder}/*-{infix}-*.parquet" if infix else f"{folder}/*.parquet"
 
 
 # -- sizing ------------------------------------------------------------------------------
@@ -159,10 +191,6 @@ SHARD_MAX_BYTES: Final = 500 * 1024 * 1024
 #: PNGs, and streaming readers / the Hub viewer hold a whole row group in memory.
 ROW_GROUP_MAX_ROWS: Final = 32
 ROW_GROUP_MAX_BYTES: Final = 64 * 1024 * 1024
-#: A split is cut into at least this many files when it has rows enough
-#: (``MIN_ROWS_PER_SHARD`` each), so several DataLoader workers get work.
-MIN_SHARDS: Final = 8
-MIN_ROWS_PER_SHARD: Final = 16
 
 # -- configs and splits ------------------------------------------------------------------
 
@@ -223,8 +251,10 @@ COLUMNS: Final[dict[str, str]] = {
     TIMESTAMP: "LiDAR sweep time, integer ns since the Unix epoch (the frame clock)",
     LEFT_TIMESTAMP: "time of the matched left image, ns",
     RIGHT_TIMESTAMP: "time of the matched right image, ns (null when none)",
-    LEFT: "left rectified image, RGB, lossless PNG",
-    RIGHT: "right rectified image, RGB, lossless PNG (sequences config; null when none)",
+    LEFT: "left rectified image, RGB: the recorded PNG/JPEG bytes where the source stored "
+    "it encoded (pass-through, see the card), else lossless PNG",
+    RIGHT: "right rectified image, as left (null when none, or when the sequences config "
+    "was not written)",
     SPARSE_DEPTH: "D_s: LiDAR projected into the left image; uint16 PNG, metres x 256, 0 = none",
     DENSE_DEPTH: "D_d: D_s completed by IP_Basic; uint16 PNG, metres x 256, 0 = none",
     MASK: "traversability: 8-bit PNG, 1 = traversable, 0 = not (null when unlabelled)",
@@ -242,7 +272,7 @@ _COV = ("ee", "en", "eu", "ne", "nn", "nu", "ue", "un", "uu")
 
 
 def features(config: str) -> datasets.Features:
-    """The ``datasets.Features`` of one config.
+    """The ``datasets.Features`` of one config (the same for every config).
 
     Only scalar ``Value``, ``Image``, ``ClassLabel`` and nested structs are
     used: ``datasets`` 4+ writes list features as ``List``, a type 3.x does not
@@ -255,6 +285,7 @@ def features(config: str) -> datasets.Features:
 
     if config not in CONFIGS:
         raise ValueError(f"unknown config {config!r}; configs are {', '.join(CONFIGS)}")
+    # one schema for every config: the configs share their files
     f64 = ds.Value("float64")
     xyz = {a: f64 for a in "xyz"}
     cols: dict[str, Any] = {
@@ -264,9 +295,8 @@ def features(config: str) -> datasets.Features:
         LEFT_TIMESTAMP: ds.Value("int64"),
         LEFT: ds.Image(),
     }
-    if config == SEQUENCES:
-        cols[RIGHT_TIMESTAMP] = ds.Value("int64")
-        cols[RIGHT] = ds.Image()
+    cols[RIGHT_TIMESTAMP] = ds.Value("int64")
+    cols[RIGHT] = ds.Image()
     cols.update(
         {
             SPARSE_DEPTH: ds.Image(),

@@ -1,0 +1,155 @@
+"""Where the shards run: this process, local worker processes, or Ray tasks.
+
+Every engine runs the same function, :func:`~.shard.run_shard`, on the same
+specs and skips finished shards, so the files do not depend on the engine or
+on the number of workers. One progress bar counts LiDAR sweeps over all
+shards (advanced per sweep in this process, per finished shard elsewhere).
+
+Ray is an optional extra (``pip install tomd-datasets[ray]``): ``address``
+joins a running cluster (``ray start --head`` on one node, ``ray start
+--address HEAD:PORT`` on the others, ``--out`` on storage every node sees);
+without one a private local cluster of ``num_proc`` CPUs is started.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from collections.abc import Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from pathlib import Path
+from typing import Any
+
+from tomd_datasets.errors import ConfigError, TomdError
+
+__all__ = ["run_local", "run_ray"]
+
+
+def _bar(total: int, enabled: bool) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="frame", desc="convert", disable=not enabled or None)
+
+
+def run_local(
+    shards: Sequence[Any], work: Path, num_proc: int, progress: bool
+) -> list[dict[str, Any]]:
+    """Run ``shards`` in this process (``num_proc`` 1) or in ``num_proc`` worker processes.
+
+    Returns the shards' reports in shard order (``skipped`` marks those finished before).
+
+    Raises:
+        TomdError: the first shard's error, as the shard raised it.
+    """
+    from tomd_datasets.dataset.shard import run_shard
+
+    bar = _bar(sum(s.frames for s in shards), progress)
+    out: dict[int, dict[str, Any]] = {}
+    try:
+        if num_proc <= 1 or len(shards) <= 1:
+            for s in shards:
+                out[s.index] = run_shard(s, work, bar.update)
+            return [out[s.index] for s in shards]
+        # spawn: a forked child would inherit Arrow's and OpenCV's thread pools mid-state
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=min(num_proc, len(shards)), mp_context=ctx) as pool:
+            futures: dict[Future[dict[str, Any]], Any] = {
+                pool.submit(run_shard, s, str(work)): s for s in shards
+            }
+            pending = set(futures)
+            try:
+                while pending:
+                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for f in finished:
+                        s = futures[f]
+                        out[s.index] = f.result()
+                        bar.update(s.frames)
+            except BaseException:
+                for f in pending:
+                    f.cancel()
+                raise
+        return [out[s.index] for s in shards]
+    finally:
+        bar.close()
+
+
+def _import_ray() -> Any:
+    try:
+        import ray
+    except ImportError as err:
+        raise ConfigError(
+            "--engine ray needs Ray: pip install 'tomd-datasets[ray]' (or pip install ray)"
+        ) from err
+    return ray
+
+
+def _unwrap_ray(err: BaseException) -> BaseException:
+    """The shard's own exception inside a ``RayTaskError`` (Ray keeps it as ``cause``)."""
+    cause = getattr(err, "cause", None)
+    if isinstance(cause, TomdError):
+        return cause
+    seen: BaseException | None = err
+    while seen is not None:
+        if isinstance(seen, TomdError):
+            return seen
+        seen = seen.__cause__ or seen.__context__
+    return err
+
+
+def run_ray(
+    shards: Sequence[Any],
+    work: Path,
+    address: str | None,
+    num_cpus: int,
+    progress: bool,
+) -> list[dict[str, Any]]:
+    """Run ``shards`` as Ray tasks (one CPU each) on the cluster at ``address``.
+
+    ``work`` must be on storage every node of the cluster sees.
+
+    Raises:
+        ConfigError: Ray is not installed.
+        TomdError: the first failed shard's error (Ray's task error unwrapped).
+    """
+    import logging
+
+    from tomd_datasets.dataset.shard import run_shard
+
+    ray = _import_ray()
+    started = False
+    if not ray.is_initialized():
+        kwargs: dict[str, Any] = {
+            "logging_level": logging.WARNING,
+            "log_to_driver": False,
+            "include_dashboard": False,
+        }
+        if address is None:
+            kwargs["num_cpus"] = num_cpus
+        else:
+            kwargs["address"] = address
+        ray.init(**kwargs)
+        started = True
+    bar = _bar(sum(s.frames for s in shards), progress)
+    try:
+        task = ray.remote(num_cpus=1, max_retries=0)(run_shard)
+        refs = {task.remote(s, str(work)): s for s in shards}
+        out: dict[int, dict[str, Any]] = {}
+        pending = list(refs)
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            for ref in ready:
+                s = refs[ref]
+                try:
+                    out[s.index] = ray.get(ref)
+                except Exception as err:
+                    for r in pending:
+                        ray.cancel(r, force=True)
+                    cause = _unwrap_ray(err)
+                    if cause is err:
+                        raise
+                    raise cause from err
+                bar.update(s.frames)
+        return [out[s.index] for s in shards]
+    finally:
+        bar.close()
+        if started:
+            ray.shutdown()

@@ -1,0 +1,308 @@
+"""``tomd convert``, step 3: gather the shard reports and publish the repository.
+
+Publishing reads only the work folder (``plan.json``, the shard reports and
+the staged ``data/`` tree), so ``tomd convert --publish DIR`` can finish a
+conversion whose shards ran anywhere. It
+
+1. checks that every planned shard has its report;
+2. sums the accounting per sequence (kept + dropped = read, checked) and the
+   annotations matched;
+3. builds every config's splits as sets of the same files (see
+   :mod:`.schema`), refusing or omitting empty splits as asked;
+4. replaces the card by :data:`~.schema.INCOMPLETE_CARD`, moves the staged
+   ``data/`` into place (one rename), then writes ``tomd_info.json`` and,
+   last, the card. ``datasets`` reads nothing until the card exists, so an
+   interrupted publish leaves nothing half-readable, and a rerun finishes it.
+
+Nothing written depends on the engine, the number of processes or the
+order in which shards finished: the output is byte-identical.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+from tomd_datasets._io import atomic_write_text
+from tomd_datasets.dataset import schema
+from tomd_datasets.dataset._errors import EmptySplitError, NoAnnotationsError
+from tomd_datasets.dataset.plan import PLAN_FILE
+from tomd_datasets.dataset.shard import DATA_STAGE, load_report, shard_done
+from tomd_datasets.errors import DatasetError, TomdError
+from tomd_datasets.frames import FrameReport
+
+__all__ = ["find_work", "publish", "read_plan"]
+
+#: Marker in the work folder: the staged ``data/`` was moved into the repository.
+_MOVED = "data-moved"
+
+
+def read_plan(work: Path) -> dict[str, Any]:
+    """The ``plan.json`` of a work folder.
+
+    Raises:
+        DatasetError: it is missing or does not parse, naming the file.
+    """
+    p = work / PLAN_FILE
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError as err:
+        raise DatasetError(f"{p}: no conversion plan (run tomd convert SOURCES first)") from err
+    except (OSError, json.JSONDecodeError) as err:
+        raise DatasetError(f"{p}: conversion plan does not parse ({err})") from err
+    if not isinstance(data, dict) or data.get("format_version") != schema.FORMAT_VERSION:
+        raise DatasetError(
+            f"{p}: plan of another format version ({data.get('format_version')!r}); "
+            "rerun tomd convert with this release"
+        )
+    return data
+
+
+def find_work(out: Path) -> Path:
+    """The one work folder under ``out/.tomd-work`` that holds a plan.
+
+    Raises:
+        DatasetError: none, or several (naming them).
+    """
+    root = out / schema.WORK_DIR
+    found = sorted(p.parent for p in root.glob(f"*/{PLAN_FILE}")) if root.is_dir() else []
+    if not found:
+        raise DatasetError(
+            f"{out}: no conversion to publish (no {schema.WORK_DIR}/*/{PLAN_FILE}); run "
+            "tomd convert SOURCES --out DIR [--shard I/N] first"
+        )
+    if len(found) > 1:
+        raise DatasetError(
+            f"{out}: several conversions in {schema.WORK_DIR} "
+            f"({', '.join(p.name for p in found)}); remove all but one"
+        )
+    return found[0]
+
+
+def _accounting(plan: dict[str, Any], reports: list[Any]) -> dict[str, Any]:
+    from tomd_datasets.sources.released import parse_timestamp
+
+    out: dict[str, Any] = {}
+    for src in plan["sources"]:
+        name = src["sequence"]
+        mine = [r for r in reports if r.sequence == name]
+        total = FrameReport(name)
+        for r in mine:
+            total = total.merge(r.frames)
+        total.check()
+        matched = {m for r in mine for m in r.matched}
+        unreadable, unmatched = [], []
+        for f in src["annotation_files"]:
+            if f in matched:
+                continue
+            try:
+                parse_timestamp(Path(f).stem)
+            except TomdError:
+                unreadable.append(Path(f).name)
+            else:
+                unmatched.append(Path(f).name)
+        entry = total.to_dict()
+        entry["rows"] = sum(r.rows for r in mine)
+        entry["annotations"] = {
+            "read": len(src["annotation_files"]),
+            "matched": len(matched),
+            "unmatched": unmatched,
+            "unreadable": unreadable,
+        }
+        out[name] = entry
+    return out
+
+
+def _split(files: dict[str, dict[str, Any]], patterns: list[str]) -> dict[str, Any]:
+    """A split over the files matching ``patterns`` (the card's ``data_files``)."""
+    mine = sorted(p for p in files if any(fnmatch.fnmatchcase(p, g) for g in patterns))
+    return {
+        "patterns": patterns,
+        "files": mine,
+        "num_examples": sum(files[p]["rows"] for p in mine),
+        "num_bytes": sum(files[p]["num_bytes"] for p in mine),
+    }
+
+
+def _nonempty(
+    files: dict[str, dict[str, Any]], candidates: list[str]
+) -> list[str]:  # patterns that match at least one file (datasets refuses empty ones)
+    return [g for g in candidates if any(fnmatch.fnmatchcase(p, g) for p in files)]
+
+
+def _lux_splits(
+    config: str,
+    files: dict[str, dict[str, Any]],
+    sequences: list[str] | None,
+    policy: str,
+    splits: dict[str, Any],
+    notes: list[str],
+) -> None:
+    """``test_low`` / ``test_medium`` / ``test_high`` of a config (and the unknown note)."""
+
+    def globs(level: str) -> list[str]:
+        if sequences is None:
+            return [schema.piece_glob(None, schema.labelled_group(schema.TEST, level))]
+        return [schema.piece_glob(s, level) for s in sequences]
+
+    for level in schema.ILLUMINATION_NAMES:
+        name = schema.TEST_GROUPS[level]
+        pats = _nonempty(files, globs(level))
+        if pats:
+            splits[name] = _split(files, pats)
+            continue
+        msg = f"{config}: no test frame has {level} illumination, so {name} would be empty"
+        if policy == "error":
+            raise EmptySplitError(msg + "; pass --empty-splits omit to leave the split out")
+        notes.append(msg + "; split omitted")
+    unknown = _split(files, _nonempty(files, globs(schema.UNKNOWN_LEVEL)))
+    if unknown["num_examples"]:
+        notes.append(
+            f"{config}: {unknown['num_examples']} test frames have no lux reading: they are in "
+            "test but in no test_low/medium/high split"
+        )
+
+
+def _configs(
+    plan: dict[str, Any], files: dict[str, dict[str, Any]]
+) -> tuple[dict[str, Any], dict[str, str]]:
+    configs: dict[str, Any] = {}
+    omitted = dict(plan["omitted"])
+    sequences = [s["sequence"] for s in plan["sources"]]
+    wanted = plan["configs"]
+    labelled = [p for p, f in files.items() if f["group"] != schema.UNLABELLED]
+    if any(c in wanted for c in (schema.ANNOTATED, schema.ANNOTATED_BY_SEQUENCE)) and not labelled:
+        raise NoAnnotationsError(
+            "no frame matched an annotation: the annotated configs need labelled frames "
+            "(annotations are named by the left image's or LiDAR's timestamp in ns); "
+            "pass --annotations DIR, or --configs sequences to convert without labels"
+        )
+    if schema.ANNOTATED in wanted:
+        splits: dict[str, Any] = {}
+        notes: list[str] = []
+        for split in schema.SPLITS:
+            sp = _split(files, _nonempty(files, [schema.piece_glob(None, split)]))
+            if not sp["num_examples"]:
+                raise EmptySplitError(
+                    f"annotated: {split} has no frame left after assembly (its labelled frames "
+                    f"were dropped; see the accounting in {schema.INFO_FILE})"
+                )
+            splits[split] = sp
+        _lux_splits(schema.ANNOTATED, files, None, plan["empty_splits"], splits, notes)
+        configs[schema.ANNOTATED] = {"splits": splits, "notes": notes}
+    assign = plan["by_sequence"]
+    if schema.ANNOTATED_BY_SEQUENCE in wanted and assign is not None:
+        splits, notes = {}, []
+        for k, split in enumerate(schema.SPLITS):
+            members = sorted(s for s, a in assign.items() if a == k)
+            notes.append(f"annotated_by_sequence: {split} = {', '.join(members)}")
+            pats = _nonempty(
+                files, [schema.piece_glob(s, r) for s in members for r in schema.SPLITS]
+            )
+            sp = _split(files, pats)
+            if not sp["num_examples"]:
+                raise EmptySplitError(
+                    f"annotated_by_sequence: {split} ({', '.join(members)}) has no frame left "
+                    f"after assembly (see the accounting in {schema.INFO_FILE})"
+                )
+            splits[split] = sp
+        test = sorted(s for s, a in assign.items() if a == 2)
+        # whole sequences cannot be balanced by lux: empty lux splits are omitted
+        _lux_splits(schema.ANNOTATED_BY_SEQUENCE, files, test, "omit", splits, notes)
+        configs[schema.ANNOTATED_BY_SEQUENCE] = {"splits": splits, "notes": notes}
+    if schema.SEQUENCES in wanted:
+        splits = {}
+        for name in sequences:
+            pats = _nonempty(files, [schema.piece_glob(name, "")])
+            if not pats:
+                raise EmptySplitError(
+                    f"sequences: {name} has no frame left after assembly, so its split would "
+                    f"be empty (see the accounting in {schema.INFO_FILE} or run tomd inspect)"
+                )
+            splits[schema.split_name(name)] = _split(files, pats)
+        configs[schema.SEQUENCES] = {"splits": splits, "notes": []}
+    for c in configs.values():
+        mine = sorted({p for s in c["splits"].values() for p in s["files"]})
+        c["download_size"] = sum(files[p]["bytes"] for p in mine)
+        c["dataset_size"] = sum(files[p]["num_bytes"] for p in mine)
+    return {c: configs[c] for c in schema.CONFIGS if c in configs}, omitted
+
+
+def build_info(plan: dict[str, Any], reports: list[Any], version: str) -> dict[str, Any]:
+    """``tomd_info.json`` of a finished conversion, from its plan and shard reports."""
+    files: dict[str, dict[str, Any]] = {}
+    for r in reports:
+        for piece in r.pieces:
+            entry = {k: piece[k] for k in ("sha256", "bytes", "rows", "num_bytes")}
+            entry.update(sequence=piece["sequence"], window=piece["window"], group=piece["group"])
+            files[piece["path"]] = entry
+    files = dict(sorted(files.items()))
+    configs, omitted = _configs(plan, files)
+    stored = {schema.LEFT: sum(r.rows for r in reports), schema.RIGHT: 0}
+    passed = {schema.LEFT: 0, schema.RIGHT: 0}
+    for r in reports:
+        for col in (schema.LEFT, schema.RIGHT):
+            passed[col] += int(r.pass_through.get(col, 0))
+        stored[schema.RIGHT] += int(r.pass_through.get(f"{schema.RIGHT}_stored", 0))
+    sources = [{k: v for k, v in s.items() if k != "annotation_files"} for s in plan["sources"]]
+    return {
+        "format_version": schema.FORMAT_VERSION,
+        "requires": schema.REQUIRES,
+        "writer": f"tomd-datasets {version}",
+        "fingerprint": plan["fingerprint"],
+        "settings": plan["settings"],
+        "sources": sources,
+        "accounting": _accounting(plan, reports),
+        "pass_through": {"stored": stored, "passed": passed},
+        "configs": configs,
+        "default_config": schema.ANNOTATED if schema.ANNOTATED in configs else next(iter(configs)),
+        "omitted": omitted,
+        "files": files,
+    }
+
+
+def publish(out: Path, work: Path, *, keep_work: bool = False) -> dict[str, Any]:
+    """Publish the finished shards of ``work`` as the repository ``out``; returns the info.
+
+    Raises:
+        DatasetError: a planned shard has no report (naming how many and how to run them).
+        EmptySplitError, NoAnnotationsError: a split would be empty.
+    """
+    from tomd_datasets import __version__
+    from tomd_datasets.dataset._card import render_card
+
+    plan = read_plan(work)
+    missing = [s["index"] for s in plan["shards"] if not shard_done(work, s["index"])]
+    if missing:
+        raise DatasetError(
+            f"{out}: {len(missing)} of {len(plan['shards'])} shards are not finished "
+            f"(first: {missing[0]}); run them (tomd convert SOURCES --out {out} "
+            "[--shard I/N]) before --publish"
+        )
+    reports = [load_report(work, s["index"]) for s in plan["shards"]]
+    info = build_info(plan, reports, __version__)
+    card = render_card(info)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / schema.CARD_FILE, schema.INCOMPLETE_CARD)
+    staged = work / DATA_STAGE
+    data = out / schema.DATA_DIR
+    trash = out / schema.WORK_DIR / "trash"
+    if staged.exists():
+        shutil.rmtree(trash, ignore_errors=True)
+        if data.exists():
+            trash.mkdir(parents=True, exist_ok=True)
+            os.replace(data, trash / schema.DATA_DIR)
+        os.replace(staged, data)
+        (work / _MOVED).touch()
+    elif not (work / _MOVED).exists():
+        raise DatasetError(f"{work}: the staged {schema.DATA_DIR}/ is missing; rerun tomd convert")
+    atomic_write_text(out / schema.INFO_FILE, json.dumps(info, indent=1) + "\n")
+    atomic_write_text(out / schema.CARD_FILE, card)
+    shutil.rmtree(trash, ignore_errors=True)
+    if not keep_work:
+        shutil.rmtree(out / schema.WORK_DIR, ignore_errors=True)
+    return info
