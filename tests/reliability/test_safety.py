@@ -95,15 +95,15 @@ def test_split_names_stay_inside(name: str) -> None:
     assert "/" not in split
     assert "\\" not in split
     assert split not in (".", "..")
-    rel = schema.shard_path(schema.SEQUENCES, split, 0, 1)
+    rel = schema.piece_path(name, 0, schema.UNLABELLED, 0)
     parts = Path(rel).parts
-    assert parts[:2] == (schema.DATA_DIR, schema.SEQUENCES)
+    assert parts[:2] == (schema.DATA_DIR, split)
     assert len(parts) == 3
     assert ".." not in parts
 
 
 def test_hostile_sequence_name_end_to_end(tmp_path: Path) -> None:
-    """A bag named like a path escape converts into data/sequences/ and nowhere else."""
+    """A bag named like a path escape converts into data/<one folder>/ and nowhere else."""
     from bagkit import make_events, write_bag
 
     from tomd_datasets.dataset import ConvertOptions, convert
@@ -127,7 +127,9 @@ def test_hostile_sequence_name_end_to_end(tmp_path: Path) -> None:
     assert written
     assert all(w.startswith("out/") for w in written)
     assert all(
-        Path(w).parts[1:3] == ("data", "sequences") for w in written if w.endswith(".parquet")
+        Path(w).parts[1] == "data" and len(Path(w).parts) == 4
+        for w in written
+        if w.endswith(".parquet")
     )
     assert not (tmp_path / "x").exists()
 

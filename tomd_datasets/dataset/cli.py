@@ -26,6 +26,16 @@ def _ratios(text: str) -> tuple[float, float, float]:
     return parts  # type: ignore[return-value]
 
 
+def _shard(text: str) -> tuple[int, int]:
+    try:
+        i, n = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--shard must look like 0/4, got {text!r}") from None
+    if not (n >= 1 and 0 <= i < n):
+        raise argparse.ArgumentTypeError(f"--shard I/N needs 0 <= I < N, got {text!r}")
+    return i, n
+
+
 def _configs(text: str) -> tuple[str, ...]:
     out = tuple(c.strip() for c in text.split(",") if c.strip())
     bad = [c for c in out if c not in schema.CONFIGS]
@@ -48,14 +58,44 @@ def _convert_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         '`datasets.load_dataset("tomd")` loads it from the same directory. Configs: '
         "annotated (labelled frames, seeded 8:1:1 train/validation/test plus test_low/"
         "test_medium/test_high by lux; the default), annotated_by_sequence (whole sequences "
-        "per split), sequences (every frame, one split per sequence). An interrupted "
-        "conversion leaves nothing load_dataset would read; rerun the same command to finish.",
+        "per split), sequences (every frame, one split per sequence); every frame is stored "
+        "once and the configs share the files. The work runs as shards (one sequence's time "
+        "window each) on local processes (--num-proc), on a Ray cluster (--engine ray), or "
+        "under any scheduler (--shard I/N, then --publish DIR). An interrupted conversion "
+        "leaves nothing load_dataset would read; rerun the same command to finish: finished "
+        "shards are not redone.",
     )
     p.add_argument(
         "src",
-        nargs="+",
+        nargs="*",
         help="ROS1 bags, MCAP files, ROS2 bag folders, released sequence folders, or folders "
-        "holding them",
+        "holding them (none with --publish)",
+    )
+    p.add_argument(
+        "--publish",
+        type=Path,
+        metavar="DIR",
+        help="publish the shards that ran into DIR (with --shard I/N) and exit",
+    )
+    p.add_argument(
+        "--shard",
+        type=_shard,
+        metavar="I/N",
+        help="run only shards I, I+N, I+2N, ... (0 <= I < N) and do not publish: one job "
+        "of a scheduler's array; finish with --publish DIR",
+    )
+    p.add_argument(
+        "--engine",
+        choices=["local", "ray"],
+        default="local",
+        help="run shards as local processes (default) or as Ray tasks (pip install "
+        "'tomd-datasets[ray]')",
+    )
+    p.add_argument(
+        "--address",
+        metavar="ADDR",
+        help="Ray cluster to join, e.g. HEAD:6379 (default: start a private local one); --out "
+        "must be on storage every node sees",
     )
     p.add_argument(
         "--out", type=Path, default=Path("tomd"), help="repository folder (default ./tomd)"
@@ -108,21 +148,28 @@ def _convert_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="an annotated lux split (test_low/medium/high) with no frames: fail (default) or "
         "leave it out with a note in the card",
     )
-    p.add_argument("--num-proc", type=int, default=1, help="worker processes (default 1)")
+    p.add_argument(
+        "--num-proc",
+        type=int,
+        default=1,
+        help="local worker processes (default 1); with --engine ray and no --address, the "
+        "CPUs of the private Ray cluster",
+    )
     p.add_argument(
         "--window",
         type=float,
         default=30.0,
         metavar="SECONDS",
-        help="time window of one shard of work (default 30 s); rows do not depend on it "
-        "beyond frame order",
+        help="time window of one shard of work (default 30 s); files are cut per window",
     )
     p.add_argument("--license", default="unknown", help="the card's licence field (Hub id)")
     p.add_argument(
         "--overwrite", action="store_true", help="replace a different conversion in --out"
     )
     p.add_argument(
-        "--keep-work", action="store_true", help=f"keep the Arrow cache in OUT/{schema.WORK_DIR}"
+        "--keep-work",
+        action="store_true",
+        help=f"keep the work folder OUT/{schema.WORK_DIR} (plan, shard reports)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_convert)
@@ -130,8 +177,15 @@ def _convert_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 def _cmd_convert(args: argparse.Namespace) -> int:
     from tomd_datasets import cli as main_cli
-    from tomd_datasets.dataset.export import ConvertOptions, convert
+    from tomd_datasets.dataset.export import ConvertOptions, convert, publish_only
 
+    if args.publish is not None:
+        if args.src:
+            raise ConfigError("--publish DIR takes no sources (it publishes what DIR holds)")
+        print(publish_only(args.publish, keep_work=args.keep_work).summary())
+        return 0
+    if not args.src:
+        raise ConfigError("tomd convert needs at least one source (or --publish DIR)")
     if args.num_proc < 1:
         raise ConfigError("--num-proc must be at least 1")
     tm = main_cli._topic_map(args) if (args.topics or args.topic) else None
@@ -143,6 +197,9 @@ def _cmd_convert(args: argparse.Namespace) -> int:
         completion=args.completion,
         window_s=args.window,
         num_proc=args.num_proc,
+        engine=args.engine,
+        address=args.address,
+        shard=args.shard,
         annotations=args.annotations,
         calibration=args.calib,
         scale_calibration=args.scale_calib,

@@ -481,6 +481,14 @@ def make_plan(sources: Sequence[str | Path], opts: ConvertOptions) -> ConvertPla
 
     specs = discover_sources(sources, opts.topic_map)
     check_unique_names(specs)
+    folders: dict[str, str] = {}
+    for spec in specs:
+        other = folders.setdefault(schema.split_name(spec.name), spec.name)
+        if other != spec.name:
+            raise ConfigError(
+                f"{spec.paths[0]}: sequences {other!r} and {spec.name!r} would share the folder "
+                f"{schema.sequence_dir(spec.name)}/; rename one of them"
+            )
     plans = [_plan_source(spec, opts) for spec in specs]
     wants_labels = any(c in opts.configs for c in (schema.ANNOTATED, schema.ANNOTATED_BY_SEQUENCE))
     keys = _annotation_keys(plans)

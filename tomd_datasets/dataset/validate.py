@@ -10,12 +10,15 @@ Checks, in order (each failure is one :class:`Problem` naming the file):
 4. every data file listed exists with the recorded size and sha256, and no
    unlisted Parquet file lies under ``data/``;
 5. every file's schema and ``huggingface`` features metadata are the
-   config's, and its ``tomd`` metadata names its config and group;
+   format's, and its ``tomd`` metadata names its sequence, window and group;
 6. every row: images decode, depth and masks are the left image's size, depth
    lies within the sensor's range, masks are binary, illumination matches lux
-   and the lux split the row is in;
-7. groups are disjoint within a config (so train / validation / test are), and
-   split sizes are the recorded ones.
+   and the file's level, labelled files hold masks and unlabelled ones none,
+   the row belongs to its file's sequence;
+7. each split's files are exactly those its ``data_files`` patterns match,
+   a frame is stored once, train / validation / test are disjoint, no
+   sequence is in two splits of ``annotated_by_sequence``, and split sizes
+   are the recorded ones.
 """
 
 from __future__ import annotations
@@ -147,8 +150,7 @@ def _sha256(path: Path) -> str:
 def _check_rows(
     rel: str,
     pf: Any,
-    config: str,
-    group: str,
+    entry: dict[str, Any],
     max_dense: float,
     rep: ValidationReport,
     keys: set[tuple[str, int]],
@@ -158,8 +160,12 @@ def _check_rows(
     from tomd_datasets.dataset.loading import decode_depth, decode_image, decode_mask_png
     from tomd_datasets.labels import illumination_index
 
-    level = next((k for k, v in schema.TEST_GROUPS.items() if v == group), None)
-    want_illum = schema.ILLUMINATION_NAMES.index(level) if level else None
+    group = str(entry.get("group"))
+    labelled = group != schema.UNLABELLED
+    level = group.rsplit("-", 1)[-1] if labelled else None
+    want_illum = (
+        schema.ILLUMINATION_NAMES.index(level) if level in schema.ILLUMINATION_NAMES else None
+    )
     cols = [c for c in pf.schema_arrow.names]
     for rg in range(pf.num_row_groups):
         rows = pf.read_row_group(rg, columns=cols).to_pylist()
@@ -167,10 +173,10 @@ def _check_rows(
             key = (str(row[schema.SEQUENCE]), int(row[schema.FRAME_INDEX]))
             where = f"row {key[0]}/{key[1]}"
             if key in keys:
-                rep.add(rel, f"{where}: appears twice in config {config}")
+                rep.add(rel, f"{where}: stored twice")
             keys.add(key)
-            if config == schema.SEQUENCES and schema.split_name(key[0]) != group:
-                rep.add(rel, f"{where}: belongs to sequence {key[0]}, not split {group}")
+            if key[0] != entry.get("sequence"):
+                rep.add(rel, f"{where}: belongs to sequence {key[0]}, not {entry.get('sequence')}")
             lux = row[schema.LUX]
             illum = row[schema.ILLUMINATION]
             expect = -1 if lux is None else int(illumination_index(lux))
@@ -178,10 +184,12 @@ def _check_rows(
                 rep.add(rel, f"{where}: illumination {illum} but lux {lux} gives {expect}")
             if want_illum is not None and illum != want_illum:
                 rep.add(rel, f"{where}: in {group} but illumination is {illum}")
-            if group == schema.TEST_UNKNOWN and lux is not None:
+            if level == schema.UNKNOWN_LEVEL and lux is not None:
                 rep.add(rel, f"{where}: in {group} but lux is {lux}")
-            if config != schema.SEQUENCES and row[schema.MASK] is None:
-                rep.add(rel, f"{where}: annotated config row without a mask")
+            if labelled and row[schema.MASK] is None:
+                rep.add(rel, f"{where}: labelled file row without a mask")
+            if not labelled and row[schema.MASK] is not None:
+                rep.add(rel, f"{where}: unlabelled file row with a mask")
             if not decode:
                 continue
             try:
@@ -270,8 +278,9 @@ def validate_repository(
     for extra in sorted(on_disk - set(files)):
         rep.add(extra, f"not listed in {schema.INFO_FILE} (a leftover of another conversion?)")
     max_dense = float(info.get("settings", {}).get("max_depth_m", 100.0)) + 1.0 / schema.DEPTH_SCALE
-    keys: dict[str, set[tuple[str, int]]] = {}
-    group_rows: dict[tuple[str, str], int] = {}
+    keys: set[tuple[str, int]] = set()
+    seq_of: dict[str, str] = {}
+    file_rows: dict[str, int] = {}
     total = sum(int(v.get("rows", 0)) for v in files.values())
     bar = tqdm(total=total, unit="row", desc="validate", disable=not progress or None)
     try:
@@ -293,33 +302,47 @@ def validate_repository(
                 rep.add(
                     rel, "sha256 differs from the one recorded at conversion (corrupt or changed)"
                 )
-            config, group = str(entry.get("config")), str(entry.get("group"))
             try:
                 pf = pq.ParquetFile(str(p))
             except Exception as err:  # pyarrow raises ArrowInvalid / OSError
                 rep.add(rel, f"not a readable Parquet file ({err})")
                 continue
-            _check_schema(rel, pf, config, group, rep)
+            _check_schema(rel, pf, entry, rep)
             if pf.metadata.num_rows != entry.get("rows"):
                 rep.add(rel, f"{pf.metadata.num_rows} rows != recorded {entry.get('rows')}")
-            group_rows[(config, group)] = group_rows.get((config, group), 0) + pf.metadata.num_rows
-            if config in schema.CONFIGS:
-                _check_rows(
-                    rel,
-                    pf,
-                    config,
-                    group,
-                    max_dense,
-                    rep,
-                    keys.setdefault(config, set()),
-                    bar.update,
-                    decode,
-                )
+            file_rows[rel] = pf.metadata.num_rows
+            seq_of[rel] = str(entry.get("sequence"))
+            _check_rows(rel, pf, entry, max_dense, rep, keys, bar.update, decode)
     finally:
         bar.close()
+    _check_splits(info, files, file_rows, seq_of, rep)
+    return rep
+
+
+def _check_splits(
+    info: dict[str, Any],
+    files: dict[str, Any],
+    file_rows: dict[str, int],
+    seq_of: dict[str, str],
+    rep: ValidationReport,
+) -> None:
+    """Split files = what their patterns match; sizes as recorded; splits disjoint."""
+    import fnmatch
+
     for cfg, c in info.get("configs", {}).items():
+        owner: dict[str, str] = {}
+        seq_split: dict[str, str] = {}
         for split, s in c.get("splits", {}).items():
-            got = sum(group_rows.get((cfg, g), 0) for g in s.get("groups", []))
+            listed = list(s.get("files", []))
+            pats = list(s.get("patterns", []))
+            matched = sorted(p for p in files if any(fnmatch.fnmatchcase(p, g) for g in pats))
+            if matched != sorted(listed):
+                rep.add(
+                    schema.INFO_FILE,
+                    f"{cfg}/{split}: its data_files patterns match {len(matched)} files, "
+                    f"{len(listed)} recorded",
+                )
+            got = sum(file_rows.get(p, 0) for p in listed)
             if got != s.get("num_examples"):
                 rep.add(
                     schema.INFO_FILE,
@@ -327,8 +350,15 @@ def validate_repository(
                 )
             if not got:
                 rep.add(schema.INFO_FILE, f"{cfg}/{split}: empty split")
-    _check_sequence_split(info, root, rep)
-    return rep
+            if split not in schema.SPLITS and cfg != schema.SEQUENCES:
+                continue  # the lux splits divide test
+            for p in listed:
+                if owner.setdefault(p, split) != split:
+                    rep.add(p, f"{cfg}: in both {owner[p]} and {split}")
+                if cfg == schema.ANNOTATED_BY_SEQUENCE:
+                    seq = seq_of.get(p, "")
+                    if seq_split.setdefault(seq, split) != split:
+                        rep.add(p, f"sequence {seq} is in both {seq_split[seq]} and {split}")
 
 
 def _contained(root: Path, rel: str) -> Path | None:
@@ -347,13 +377,10 @@ def _contained(root: Path, rel: str) -> Path | None:
     return root / rel_path
 
 
-def _check_schema(rel: str, pf: Any, config: str, group: str, rep: ValidationReport) -> None:
+def _check_schema(rel: str, pf: Any, entry: dict[str, Any], rep: ValidationReport) -> None:
     import datasets
 
-    if config not in schema.CONFIGS:
-        rep.add(rel, f"unknown config {config!r}")
-        return
-    want = schema.features(config)
+    want = schema.features(schema.SEQUENCES)
     got = pf.schema_arrow
     if got.names != list(want):
         rep.add(rel, f"columns {got.names} != {list(want)}")
@@ -377,35 +404,10 @@ def _check_schema(rel: str, pf: Any, config: str, group: str, rep: ValidationRep
         t = json.loads(tomd) if tomd else {}
     except ValueError:
         t = {}
-    if t.get("config") != config or t.get("group") != group:
-        rep.add(rel, f"tomd metadata {t} does not name config {config} / group {group}")
+    for k in ("sequence", "window", "group"):
+        if t.get(k) != entry.get(k):
+            rep.add(rel, f"tomd metadata {k} {t.get(k)!r} != recorded {entry.get(k)!r}")
     if str(t.get("format_version")) and t.get("format_version") != schema.FORMAT_VERSION:
         major = str(t.get("format_version", "")).split(".")[0]
         if major != str(schema.FORMAT_MAJOR):
             rep.add(rel, f"written in format {t.get('format_version')}")
-
-
-def _check_sequence_split(info: dict[str, Any], root: Path, rep: ValidationReport) -> None:
-    """annotated_by_sequence: no sequence may be in two of train / validation / test."""
-    import pyarrow.parquet as pq
-
-    c = info.get("configs", {}).get(schema.ANNOTATED_BY_SEQUENCE)
-    if not c:
-        return
-    seen: dict[str, str] = {}
-    for split in schema.SPLITS:
-        groups = c["splits"].get(split, {}).get("groups", [])
-        for rel, entry in info.get("files", {}).items():
-            if (
-                entry.get("config") != schema.ANNOTATED_BY_SEQUENCE
-                or entry.get("group") not in groups
-            ):
-                continue
-            p = _contained(root, rel)
-            if p is None or not p.is_file():
-                continue
-            for s in set(
-                pq.read_table(str(p), columns=[schema.SEQUENCE])[schema.SEQUENCE].to_pylist()
-            ):
-                if seen.setdefault(s, split) != split:
-                    rep.add(rel, f"sequence {s} is in both {seen[s]} and {split}")

@@ -67,7 +67,9 @@ def test_values_match_the_source(converted, synth_dir):
         lux_tables[seq] = rows
     ds = _load(converted, "sequences", SEQS[2])
     assert len(ds) == 30
-    assert ds[schema.FRAME_INDEX] == list(range(30))
+    # rows come file by file within a window; every sweep once
+    assert sorted(ds[schema.FRAME_INDEX]) == list(range(30))
+    ds = ds.sort(schema.FRAME_INDEX)
     for row in ds.select(range(0, 30, 7)):
         seq, t = row[schema.SEQUENCE], row[schema.TIMESTAMP]
         src = synth_dir / "TOMD" / seq
@@ -122,12 +124,23 @@ def test_every_config_and_split_loads(converted):
         assert a["kept"] + sum(a["dropped"].values()) == a["lidar_read"] == 30
         assert a["annotations"] == {"read": 30, "matched": 30, "unmatched": [], "unreadable": []}
     card = (converted / schema.CARD_FILE).read_text()
-    assert "tomd_format_version: '1.0'" in card
+    assert f"tomd_format_version: '{schema.FORMAT_VERSION}'" in card
     assert "near-duplicates" in card
     assert not list(converted.rglob("*.py"))
     rep = validate_repository(converted)
     assert rep.ok, rep.render()
-    assert rep.rows == 90 + 90 + 90
+    # every frame is stored once: the three configs share the 90 rows' files
+    assert rep.rows == 90
+    files = info["files"]
+    for config, c in info["configs"].items():
+        for split in c["splits"].values():
+            assert set(split["files"]) <= set(files), config
+    ann = {p for s in info["configs"]["annotated"]["splits"].values() for p in s["files"]}
+    by_seq = {
+        p for s in info["configs"]["annotated_by_sequence"]["splits"].values() for p in s["files"]
+    }
+    assert ann == by_seq == set(files)
+    assert sum(f["rows"] for f in files.values()) == 90
 
 
 def test_streaming(converted):
@@ -148,32 +161,35 @@ def test_released_layout_gives_the_same_rows(converted, synth_dir, tmp_path):
     for split in ("train", "test_medium"):
         a, b = _load(converted, "annotated", split), _load(out, "annotated", split)
         assert a[schema.TIMESTAMP] == b[schema.TIMESTAMP]
-        assert [r["bytes"] for r in a[schema.LEFT]] == [r["bytes"] for r in b[schema.LEFT]]
+        # the bags carry raw bgra8 (re-encoded), the release PNGs (passed through):
+        # other bytes, the same pixels
+        for ra, rb in zip(a[schema.LEFT], b[schema.LEFT], strict=True):
+            assert np.array_equal(decode_image(ra), decode_image(rb))
         assert a[schema.LUX] == pytest.approx(b[schema.LUX], abs=0.006)
     assert validate_repository(out, decode=False).ok
 
 
-@pytest.mark.parametrize(
-    "idx", [[], [0], [5, 6, 7, 8], [9, 3, 4, 5, 0, 1], [2, 2, 3], list(range(40))]
-)
-def test_take_rows_equals_take_and_copies_only_taken(idx: list[int]) -> None:
-    """The writer's row take gives Arrow's take result, across chunk borders."""
-    import pyarrow as pa
+def test_released_images_are_passed_through(synth_dir, tmp_path):
+    """Every stored left/right image is the release's PNG file, byte for byte."""
+    import hashlib
 
-    from tomd_datasets.dataset.export import _take_rows
-
-    chunks = [
-        pa.record_batch(
-            {"a": pa.array(range(s, s + 7)), "b": [bytes([s + i]) * 3 for i in range(7)]}
-        )
-        for s in range(0, 42, 7)
-    ]
-    table = pa.Table.from_batches(chunks)
-    got = _take_rows(table, np.asarray(idx, np.int64))
-    assert got.equals(table.take(pa.array(idx, pa.int64())))
-    assert got["a"].to_pylist() == idx
-    if idx:
-        assert got["b"].num_chunks == 1
-        # the result holds the taken rows' bytes (or, for one run, a zero-copy slice
-        # of one input chunk), never a concatenation of the whole column (42 * 3 bytes)
-        assert got["b"].chunk(0).buffers()[2].size <= max(3 * len(idx), 7 * 3)
+    out = tmp_path / "rel"
+    res = convert([synth_dir / "TOMD"], out, ConvertOptions(progress=False))
+    assert res.info["pass_through"] == {
+        "stored": {"left": 90, "right": 90},
+        "passed": {"left": 90, "right": 90},
+    }
+    assert "`left`: 90 of 90 images are the recorded bytes" in (out / schema.CARD_FILE).read_text()
+    seen = 0
+    for seq in SEQS:
+        ds = _load(out, "sequences", seq)
+        for row in ds:
+            src = synth_dir / "TOMD" / seq / "Images"
+            for col, ts, side in (
+                (schema.LEFT, schema.LEFT_TIMESTAMP, "left"),
+                (schema.RIGHT, schema.RIGHT_TIMESTAMP, "right"),
+            ):
+                want = hashlib.sha256((src / side / f"{row[ts]}.png").read_bytes()).hexdigest()
+                assert hashlib.sha256(row[col]["bytes"]).hexdigest() == want
+                seen += 1
+    assert seen == 180

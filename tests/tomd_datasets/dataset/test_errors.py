@@ -49,7 +49,7 @@ def test_no_annotations(synth_dir, tmp_path):
 @pytest.mark.slow
 def test_empty_splits(tmp_path, make_tiny):
     tiny = make_tiny(tmp_path / "tiny", sequences=1, duration_s=0.5)
-    with pytest.raises(EmptySplitError, match="5 labelled frames leave test empty.*at least 7"):
+    with pytest.raises(EmptySplitError, match="5 annotation files leave a split empty.*at least 7"):
         convert([tiny / "bags"], tmp_path / "o1", QUIET)
     # a single level of light: the lux splits cannot all be filled
     one = make_tiny(tmp_path / "one", sequences=1, duration_s=2.0)
@@ -112,10 +112,10 @@ def test_repo_id_ok():
 def test_format_version(converted, tmp_path):
     info = read_info(converted)
     check_format_version(info, "x")
-    newer = dict(info, format_version="2.0", requires="tomd-datasets>=0.5")
+    newer = dict(info, format_version="3.0", requires="tomd-datasets>=0.5")
     with pytest.raises(
         FormatVersionError,
-        match=r'format 2\.0.*reads format 1\.x.*pip install "tomd-datasets>=0\.5"',
+        match=r'format 3\.0.*reads format 2\.x.*pip install "tomd-datasets>=0\.5"',
     ):
         check_format_version(newer, "repo")
     older = dict(info, format_version="0.3", writer="tomd-datasets 0.0.9")
@@ -130,22 +130,22 @@ def test_format_version(converted, tmp_path):
         load(copy)
     rep = validate_repository(copy, decode=False)
     assert not rep.ok
-    assert "format 2.0" in rep.render()
+    assert "format 3.0" in rep.render()
 
 
 def test_validate_reports_file_by_file(converted, tmp_path):
     copy = tmp_path / "broken"
     shutil.copytree(converted, copy)
-    victim = sorted((copy / "data" / "annotated").glob("train-*.parquet"))[0]
+    victim = sorted((copy / "data").glob("*/*-train-*.parquet"))[0]
     data = bytearray(victim.read_bytes())
     data[len(data) // 2] ^= 0xFF
     victim.write_bytes(bytes(data))
-    (copy / "data" / "annotated" / "train-00009-of-00010.parquet").write_bytes(b"PAR1")
+    (victim.parent / "w00009-train-low-000.parquet").write_bytes(b"PAR1")
     rep = validate_repository(copy, decode=True)
     text = rep.render()
     rel = victim.relative_to(copy).as_posix()
     assert f"{rel}: sha256 differs" in text
-    assert "train-00009-of-00010.parquet: not listed" in text
+    assert "w00009-train-low-000.parquet: not listed" in text
     card = copy / schema.CARD_FILE
     card.write_text(card.read_text().replace("num_examples: 72", "num_examples: 71"))
     assert "dataset_info: does not match" in validate_repository(copy, decode=False).render()

@@ -70,5 +70,10 @@ def test_push_download_load(converted, tmp_path):
     splits = info["configs"]["annotated"]["splits"]
     assert got["test_low"] == splits["test_low"]["num_examples"]
     assert got["train"] == splits["train"]["num_examples"] == 72
-    assert got["stream_frame"] == 0
+    # streaming reads the split's files in name order (window, then group)
+    import pyarrow.parquet as pq
+
+    first = info["configs"]["sequences"]["splits"]["TOMD_06_14_24_part2"]["files"][0]
+    want = pq.read_table(converted / first, columns=[schema.FRAME_INDEX])[0][0].as_py()
+    assert got["stream_frame"] == want
     assert got["default"] == sorted(splits)

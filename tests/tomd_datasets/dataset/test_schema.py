@@ -26,16 +26,20 @@ def test_features_readable_by_datasets_3(config):
 def test_columns_documented_and_ordered():
     ann = list(schema.features(schema.ANNOTATED))
     seq = list(schema.features(schema.SEQUENCES))
-    assert set(seq) - set(ann) == {schema.RIGHT, schema.RIGHT_TIMESTAMP}
+    # the configs share their files, so they share one schema
+    assert ann == seq
     assert set(seq) == set(schema.COLUMNS)
     assert schema.features(schema.ANNOTATED)[schema.ILLUMINATION].names == ["low", "medium", "high"]
 
 
 def test_paths_and_names():
-    assert schema.shard_path("annotated", "train", 2, 10) == (
-        "data/annotated/train-00002-of-00010.parquet"
+    group = schema.labelled_group("train", "low")
+    assert schema.piece_path("TOMD_06-14-24 part1", 2, group, 1) == (
+        "data/TOMD_06_14_24_part1/w00002-train-low-001.parquet"
     )
-    assert schema.group_glob("annotated", "test") == "data/annotated/test-*.parquet"
+    assert schema.piece_glob(None, "test") == "data/*/*-test-*.parquet"
+    assert schema.piece_glob("s 1", "low") == "data/s_1/*-low-*.parquet"
+    assert schema.piece_glob("s 1", "") == "data/s_1/*.parquet"
     assert schema.split_name("TOMD_06-14-24 part1") == "TOMD_06_14_24_part1"
     assert schema.parse_version("1.0") == (1, 0)
     with pytest.raises(ValueError, match="1.0"):
