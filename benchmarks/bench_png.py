@@ -31,7 +31,7 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _util import median_ms  # noqa: E402
+from _util import median_ms
 
 STRATEGIES = {
     "default": cv2.IMWRITE_PNG_STRATEGY_DEFAULT,
