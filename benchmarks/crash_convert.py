@@ -4,8 +4,8 @@
    convert it uninterrupted: the reference (sha256 of every Parquet file, the
    card and ``tomd_info.json``).
 2. Kill points: ten milestones that cover every phase (work folder created;
-   1, 3 and 6 shard reports; frames cache complete; first and half the Parquet
-   files staged; stand-in card written; ``data/`` published; ``tomd_info.json``
+   plan written; 1, 3 and 6 shard reports; first and half the Parquet files
+   staged; stand-in card written; ``data/`` published; ``tomd_info.json``
    written), watched by polling the folder every 0.5 ms, plus ``--points`` - 10
    points spread evenly in time over the conversion proper (jitter from
    ``--seed``). For each: start ``tomd convert`` in a subprocess into a fresh
@@ -151,19 +151,16 @@ def main() -> int:
         return len(list((out / ".tomd-work").glob(work_glob)))
 
     def staged(out: Path) -> int:
-        return len(list((out / ".tomd-work").glob("*/staging/data/*/*.parquet")))
+        return len(list((out / ".tomd-work").glob("*/data/*/*.parquet")))
 
     n_files = sum(1 for f in ref if f.endswith(".parquet"))
     # kill points by milestone (polled every 0.5 ms): every phase of a conversion
     milestones: list[tuple[str, Callable[[Path], bool]]] = [
         ("work folder created", lambda o: (o / ".tomd-work").is_dir()),
+        ("plan written", lambda o: any((o / ".tomd-work").glob("*/plan.json"))),
         ("1 shard report written", lambda o: reports(o) >= 1),
         ("3 shard reports", lambda o: reports(o) >= 3),
         ("6 shard reports", lambda o: reports(o) >= 6),
-        (
-            "frames cache complete",
-            lambda o: any((o / ".tomd-work").glob("*/frames/dataset_info.json")),
-        ),
         ("first Parquet file staged", lambda o: staged(o) >= 1),
         ("half the Parquet files staged", lambda o: staged(o) >= n_files // 2),
         ("stand-in card written", lambda o: (o / "README.md").is_file()),

@@ -102,11 +102,16 @@ def dataset_identity(data: str | Path, config: str, split: str) -> dict[str, Any
     if split not in splits:
         raise SubmissionError(f"{data}: config {config!r} has no split {split!r}: {sorted(splits)}")
     groups = list(splits[split].get("groups", [split]))
-    files = sorted(
-        (path, meta.get("sha256", ""))
-        for path, meta in info.get("files", {}).items()
-        if meta.get("config") == config and meta.get("group") in groups
-    )
+    listed = splits[split].get("files")
+    if listed is not None:  # format 2: a split lists its files (the configs share them)
+        meta_of = info.get("files", {})
+        files = sorted((p, meta_of.get(p, {}).get("sha256", "")) for p in listed)
+    else:
+        files = sorted(
+            (path, meta.get("sha256", ""))
+            for path, meta in info.get("files", {}).items()
+            if meta.get("config") == config and meta.get("group") in groups
+        )
     digest = hashlib.sha256("".join(f"{p}\t{h}\n" for p, h in files).encode()).hexdigest()
     return {
         "repository": str(data),

@@ -193,3 +193,31 @@ def test_released_images_are_passed_through(synth_dir, tmp_path):
                 assert hashlib.sha256(row[col]["bytes"]).hexdigest() == want
                 seen += 1
     assert seen == 180
+
+
+def test_bag_jpeg_images_are_passed_through(tmp_path):
+    """A bag's CompressedImage JPEG is stored as it was recorded, not re-encoded as PNG."""
+    from conftest import tiny_config
+
+    from tomd_datasets.synth.writers import SynthOptions, write_synth
+
+    src = tmp_path / "jpeg"
+    write_synth(
+        src,
+        tiny_config(sequences=1, duration_s=1.0),
+        SynthOptions(formats=("bag",), image_encoding="jpeg", jobs=1),
+        progress=False,
+    )
+    out = tmp_path / "out"
+    res = convert(
+        [src / "bags"],
+        out,
+        ConvertOptions(configs=(schema.SEQUENCES,), explicit_configs=True, progress=False),
+    )
+    assert res.info["pass_through"]["passed"] == {"left": 10, "right": 10}
+    ds = _load(out, schema.SEQUENCES, "TOMD_06_14_24_part1")
+    assert len(ds) == 10
+    for row in ds:
+        for col in (schema.LEFT, schema.RIGHT):
+            assert row[col]["bytes"][:3] == b"\xff\xd8\xff"  # JPEG, as recorded
+            assert decode_image(row[col]).shape == (36, 64, 3)
