@@ -61,11 +61,14 @@ FRAMES_SPLIT = "frames"
 WRITER_BATCH_SIZE = 16
 
 #: PNG encoder settings per kind of column: (zlib level, ``IMWRITE_PNG_STRATEGY_*``).
-#: Chosen from ``benchmarks/bench_png.py`` on full-size synthetic frames (bright
-#: and noisy low-light): lossless always; see the README's numbers.
+#: Measured with ``benchmarks/bench_png.py`` on full-size synthetic frames (bright,
+#: medium and noisy low light; mean bytes per image, level 1 default → level 1 RLE):
+#: colour 3.39 MB → 2.99 MB, uint16 depth 404 kB → 342 kB, masks 14.0 kB → 4.6 kB.
+#: RLE's size does not change with the level (its matches are runs), so level 1.
+#: Lossless always.
 PNG_SETTINGS: dict[str, tuple[int, int]] = {
     "colour": (1, cv2.IMWRITE_PNG_STRATEGY_RLE),
-    "depth": (1, cv2.IMWRITE_PNG_STRATEGY_DEFAULT),
+    "depth": (1, cv2.IMWRITE_PNG_STRATEGY_RLE),
     "mask": (1, cv2.IMWRITE_PNG_STRATEGY_RLE),
 }
 
