@@ -489,7 +489,13 @@ def make_plan(sources: Sequence[str | Path], opts: ConvertOptions) -> ConvertPla
                 f"{spec.paths[0]}: sequences {other!r} and {spec.name!r} would share the folder "
                 f"{schema.sequence_dir(spec.name)}/; rename one of them"
             )
-    plans = [_plan_source(spec, opts) for spec in specs]
+    from tqdm import tqdm
+
+    # a bag is read once for its LiDAR stamps: show it on long recordings
+    plans = [
+        _plan_source(spec, opts)
+        for spec in tqdm(specs, desc="plan", unit="sequence", disable=not opts.progress or None)
+    ]
     wants_labels = any(c in opts.configs for c in (schema.ANNOTATED, schema.ANNOTATED_BY_SEQUENCE))
     keys = _annotation_keys(plans)
     if wants_labels and not keys:
