@@ -197,14 +197,16 @@ def test_released_images_are_passed_through(synth_dir, tmp_path):
 
 def test_bag_jpeg_images_are_passed_through(tmp_path):
     """A bag's CompressedImage JPEG is stored as it was recorded, not re-encoded as PNG."""
-    from conftest import tiny_config
-
+    from tomd_datasets.synth.world import SynthConfig
     from tomd_datasets.synth.writers import SynthOptions, write_synth
 
     src = tmp_path / "jpeg"
+    cfg = SynthConfig(
+        sequences=1, duration_s=1.0, image_size=(64, 36), lidar_beams=16, lidar_columns=128
+    )
     write_synth(
         src,
-        tiny_config(sequences=1, duration_s=1.0),
+        cfg,
         SynthOptions(formats=("bag",), image_encoding="jpeg", jobs=1),
         progress=False,
     )
