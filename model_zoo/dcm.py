@@ -56,8 +56,6 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from tomd_datasets.errors import ModelError
-
 from ._backbone import (
     RANDOM_INIT,
     check_backbone_init,
@@ -72,6 +70,7 @@ from ._backbone import (
 from ._inputs import INPUTS
 from ._layers import ConvBNReLU, InputBatchNorm, split_batchnorms
 from ._registry import ModelSpec, register_architecture, register_model
+from .errors import ModelError
 from .hub import HubModel
 
 __all__ = [

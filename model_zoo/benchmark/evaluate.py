@@ -40,14 +40,23 @@ import datetime as _dt
 import hashlib
 import json
 import math
+import platform
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Final
 
+import cv2
 import numpy as np
 import torch
 from torch import Tensor
+from tqdm import tqdm
+
+import model_zoo
+from tomd_datasets import __version__
+from tomd_datasets.dataset import load, read_info
+from tomd_datasets.errors import AnnotationError
+from tomd_datasets.labels import load_mask
 
 from ._errors import BenchmarkError, SubmissionError
 from .metrics import METRIC_DEFINITION, METRIC_VERSION, Confusion, confusion, logits_to_classes
@@ -60,6 +69,7 @@ __all__ = [
     "dataset_identity",
     "evaluate_model",
     "evaluate_predictions",
+    "format_result",
     "load_model",
     "read_result",
     "write_result",
@@ -92,7 +102,6 @@ def dataset_identity(data: str | Path, config: str, split: str) -> dict[str, Any
         RepositoryNotFoundError: not a converted repository.
         SubmissionError: the repository has no such config or split.
     """
-    from tomd_datasets.dataset import read_info
 
     info = read_info(data)
     configs = info.get("configs", {})
@@ -178,7 +187,6 @@ def _open(
     input_size: tuple[int, int] | None,
     limit: int | None,
 ) -> _EvalFrames:
-    from tomd_datasets.dataset import load
 
     native = load(data, config, split=split, modalities=())
     view = None
@@ -222,7 +230,6 @@ def _build_result(
     resolution: tuple[int, int],
     speed: dict[str, Any] | None,
 ) -> dict[str, Any]:
-    from tomd_datasets import __version__
 
     levels: dict[str, Confusion] = {}
     counts: dict[str, int] = {}
@@ -295,7 +302,6 @@ def load_model(name: str | None, weights: str | None, **kwargs: Any) -> Any:
     Raises:
         BenchmarkError: neither given. ModelError: unknown name, bad weights.
     """
-    import model_zoo
 
     if weights is None and name is None:
         raise BenchmarkError("give a model name, weights, or both")
@@ -308,7 +314,6 @@ def load_model(name: str | None, weights: str | None, **kwargs: Any) -> Any:
 
 
 def _submission_of_model(model: Any, weights: str | None, input_size: Any) -> dict[str, Any]:
-    import model_zoo
 
     name = getattr(model, "model_name", None) or type(model).__name__
     entry: dict[str, Any] = {
@@ -365,7 +370,6 @@ def evaluate_model(
         SubmissionError: empty split, unknown config/split.
         ModelError: the model rejects the inputs.
     """
-    from tqdm import tqdm
 
     if batch_size < 1:
         raise BenchmarkError(f"batch size must be at least 1, got {batch_size}")
@@ -447,7 +451,6 @@ def evaluate_model(
 def _device_name(dev: torch.device) -> str:
     if dev.type == "cuda":
         return f"cuda ({torch.cuda.get_device_name(dev)})"
-    import platform
 
     return f"cpu ({platform.processor() or platform.machine()})"
 
@@ -464,7 +467,6 @@ def _frame_record(batch: Mapping[str, Any], i: int, c: Confusion) -> dict[str, A
 
 
 def _write_mask(root: Path, sequence: str, timestamp_ns: int, pred: Tensor) -> None:
-    import cv2
 
     folder = root / sequence
     folder.mkdir(parents=True, exist_ok=True)
@@ -523,10 +525,6 @@ def evaluate_predictions(
             are not in the split (another split's predictions?); a mask of the
             wrong size or that does not decode as a mask.
     """
-    from tqdm import tqdm
-
-    from tomd_datasets.errors import AnnotationError
-    from tomd_datasets.labels import load_mask
 
     root = Path(pred_dir)
     if not root.is_dir():
@@ -595,3 +593,26 @@ def evaluate_predictions(
         "path": str(root),
     }
     return _build_result(identity, submission, per_frame, resolution, None)
+
+
+def format_result(result: dict[str, Any]) -> str:
+    """A few lines: per level frames, accuracy, precision, recall, IoU, F1 (per cent)."""
+    sub = result.get("submission", {})
+    lines = [
+        f"{sub.get('name')} on {result['dataset']['config']}/{result['dataset']['split']} "
+        f"({result['dataset']['frames']} frames, metric {result['metric']['version']})",
+        f"  {'level':8} {'frames':>6} {'acc':>7} {'prec':>7} {'recall':>7} {'IoU':>7} {'F1':>7}",
+    ]
+    entries = [*result["by_illumination"].items(), ("overall", result["overall"])]
+    for name, e in entries:
+        vals = [
+            "      -" if e.get(m) is None else f"{100 * e[m]:7.2f}"
+            for m in ("accuracy", "precision", "recall", "iou", "f1")
+        ]
+        lines.append(f"  {name:8} {e['frames']:6d} " + " ".join(vals))
+    speed = result.get("speed")
+    if speed:
+        lines.append(
+            f"  {speed['fps']:.1f} frames/s on {speed['device']} (batch {speed['batch_size']})"
+        )
+    return "\n".join(lines)

@@ -806,8 +806,3 @@ def _train(
         model_dir=model_dir,
         seconds=time.perf_counter() - started,
     )
-
-
-def with_overrides(cfg: TrainConfig, **changes: Any) -> TrainConfig:
-    """``dataclasses.replace`` that re-validates (convenience for scripts)."""
-    return replace(cfg, **changes).validated()

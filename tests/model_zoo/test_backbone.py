@@ -18,7 +18,8 @@ from model_zoo._backbone import (
     imagenet_weights_id,
 )
 from model_zoo.dcm import DynamicFusionNet
-from tomd_datasets.errors import ModelError, TomdError
+from model_zoo.errors import ModelError
+from tomd_datasets.errors import TomdError
 
 NAME = "dmf_mixed_rgb_rgdd"  # two inputs: per-input batch-norm copies in the backbone
 TINY_REPO = "timm/test_resnet.r160_in1k"

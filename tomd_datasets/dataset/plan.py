@@ -299,6 +299,7 @@ def _scan(
 
     size: tuple[int, int] | None = None
     with open_source(spec, topic_map) as src:
+        src.check_required()
         span = src.time_span()
         for sample in src.samples([Stream.LEFT]):
             img = sample.value()

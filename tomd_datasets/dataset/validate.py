@@ -29,11 +29,25 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cv2
+import datasets
 import numpy as np
+import pyarrow.parquet as pq
+import yaml
+from tqdm import tqdm
 
+from tomd_datasets._io import sha256_file
 from tomd_datasets.dataset import schema
+from tomd_datasets.dataset._card import card_yaml
 from tomd_datasets.dataset._errors import FormatVersionError, RepositoryNotFoundError
+from tomd_datasets.dataset.loading import (
+    check_format_version,
+    decode_depth,
+    decode_image,
+    decode_mask_png,
+)
 from tomd_datasets.errors import DatasetError
+from tomd_datasets.labels import illumination_index
 
 __all__ = ["SENSOR_MAX_RANGE_M", "Problem", "ValidationReport", "validate_repository"]
 
@@ -79,7 +93,6 @@ class ValidationReport:
 
 
 def _card_yaml(path: Path) -> dict[str, Any]:
-    import yaml
 
     text = path.read_text(encoding="utf-8")
     if not text.startswith("---"):
@@ -94,7 +107,6 @@ def _card_yaml(path: Path) -> dict[str, Any]:
 
 
 def _check_card(root: Path, info: dict[str, Any], rep: ValidationReport) -> None:
-    from tomd_datasets.dataset._card import card_yaml
 
     card = root / schema.CARD_FILE
     if not card.is_file():
@@ -142,7 +154,6 @@ def _check_accounting(info: dict[str, Any], rep: ValidationReport) -> None:
 
 
 def _sha256(path: Path) -> str:
-    from tomd_datasets._io import sha256_file
 
     return sha256_file(path)
 
@@ -157,8 +168,6 @@ def _check_rows(
     tick: Callable[[int], None],
     decode: bool,
 ) -> None:
-    from tomd_datasets.dataset.loading import decode_depth, decode_image, decode_mask_png
-    from tomd_datasets.labels import illumination_index
 
     group = str(entry.get("group"))
     labelled = group != schema.UNLABELLED
@@ -206,8 +215,6 @@ def _check_rows(
                         rep.add(rel, f"{where}: {col} reaches {d.max():.2f} m, beyond {top:g} m")
                 raw_mask = row[schema.MASK]
                 if raw_mask is not None:
-                    import cv2
-
                     m = cv2.imdecode(
                         np.frombuffer(raw_mask["bytes"], np.uint8), cv2.IMREAD_UNCHANGED
                     )
@@ -243,10 +250,6 @@ def validate_repository(
     Raises:
         RepositoryNotFoundError: ``path`` is not a folder.
     """
-    import pyarrow.parquet as pq
-    from tqdm import tqdm
-
-    from tomd_datasets.dataset.loading import check_format_version
 
     root = Path(path)
     if not root.is_dir():
@@ -378,7 +381,6 @@ def _contained(root: Path, rel: str) -> Path | None:
 
 
 def _check_schema(rel: str, pf: Any, entry: dict[str, Any], rep: ValidationReport) -> None:
-    import datasets
 
     want = schema.features(schema.SEQUENCES)
     got = pf.schema_arrow

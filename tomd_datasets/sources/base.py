@@ -9,6 +9,7 @@ from types import TracebackType
 from typing import Literal, Protocol
 
 from tomd_datasets.errors import SourceError, SourceNotFoundError
+from tomd_datasets.sources._ros1 import is_ros1_bag
 from tomd_datasets.sources.records import Sample, Stream
 from tomd_datasets.sources.topicmap import TopicInfo, TopicMap
 
@@ -18,9 +19,15 @@ _BAG_SUFFIXES = {".bag", ".mcap", ".db3"}
 
 
 class Source(Protocol):
-    """A recording opened for reading (a context manager; see BagSource, ReleasedSource)."""
+    """A recording opened for reading (a context manager; see BagSource, ReleasedSource).
+
+    ``topics`` is everything the recording holds; ``resolved`` the streams the
+    topic map found among them, however few. Opening asks for no stream:
+    :meth:`check_required` is for callers that need the map's required ones.
+    """
 
     name: str
+    topic_map: TopicMap
     topics: list[TopicInfo]
     resolved: dict[Stream, TopicInfo]
 
@@ -33,7 +40,11 @@ class Source(Protocol):
         tb: TracebackType | None,
     ) -> None: ...
 
+    def check_required(self) -> None: ...
+
     def time_span(self) -> tuple[int, int]: ...
+
+    def scan(self) -> Iterator[tuple[str, int, Sample | None]]: ...
 
     def samples(
         self,
@@ -112,15 +123,14 @@ def check_unique_names(specs: Sequence[SourceSpec]) -> None:
 
 
 def _classify(p: Path, topic_map: TopicMap | None) -> list[SourceSpec]:
+    # heavy: cv2 and rosbags (the readers), not for code that only needs Stream or TopicMap
     from tomd_datasets.sources.released import is_released_sequence
 
     if p.is_file() and p.suffix.lower() in _BAG_SUFFIXES:
         return [SourceSpec("bag", (p,), p.stem)]
-    if p.is_file() and p.name.endswith(".bag.active"):
-        from tomd_datasets.sources.rosbag import is_ros1_bag
-
-        if is_ros1_bag(p):  # a recording that was never closed: readable after salvage
-            return [SourceSpec("bag", (p,), p.name[: -len(".bag.active")])]
+    if p.is_file() and p.name.endswith(".bag.active") and is_ros1_bag(p):
+        # a recording that was never closed: readable after salvage
+        return [SourceSpec("bag", (p,), p.name[: -len(".bag.active")])]
     if _is_ros2_dir(p):
         return [SourceSpec("bag", (p,), p.name)]
     if is_released_sequence(p, topic_map):
@@ -136,9 +146,14 @@ def open_source(
 ) -> Source:
     """An unopened source for ``spec`` (use it in a ``with`` block).
 
+    Any readable recording opens, whatever streams it has (a LiDAR-only bag, an
+    IMU + GNSS bag); ``source.check_required()`` refuses one without the streams
+    the topic map marks required.
+
     Raises:
         SourceNotFoundError: ``spec`` is a path that holds no single recording.
     """
+    # heavy: cv2 and rosbags (the readers), not for code that only needs Stream or TopicMap
     from tomd_datasets.sources.released import ReleasedSource
     from tomd_datasets.sources.rosbag import BagSource
 

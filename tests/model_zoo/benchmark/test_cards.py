@@ -13,7 +13,7 @@ from huggingface_hub import ModelCard, metadata_load
 import model_zoo
 from model_zoo.benchmark import BenchmarkError, write_model_card
 from model_zoo.benchmark.cards import card_dataset, card_metrics
-from tomd_datasets.cli import main
+from model_zoo.cli import main
 
 NAME = "dmf_mixed_rgb_rgdd"
 

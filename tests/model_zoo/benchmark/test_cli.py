@@ -4,7 +4,40 @@ from __future__ import annotations
 
 import json
 
-from tomd_datasets.cli import main
+import pytest
+
+from model_zoo.cli import main
+
+VERBS = [
+    "demo",
+    "synth",
+    "inspect",
+    "convert",
+    "validate",
+    "push",
+    "train",
+    "evaluate",
+    "leaderboard",
+    "salvage",
+]
+
+
+def test_tomd_help_lists_every_verb_of_both_packages(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["--help"])
+    assert info.value.code == 0
+    out = capsys.readouterr().out
+    assert "New here? `tomd demo`" in out
+    verbs = [ln.split()[0] for ln in out.splitlines() if ln[:4] == "    " and ln[4:5] != " "]
+    assert verbs == VERBS
+
+
+@pytest.mark.parametrize("verb", VERBS)
+def test_verb_help(verb, capsys):
+    with pytest.raises(SystemExit) as info:
+        main([verb, "--help"])
+    assert info.value.code == 0
+    assert "usage: tomd " + verb in capsys.readouterr().out
 
 
 def test_train_evaluate_leaderboard(tiny_repo, tmp_path, capsys):
@@ -77,6 +110,42 @@ def test_evaluate_needs_something_to_score(tiny_repo, capsys):
     assert "no such predictions folder" in capsys.readouterr().err
 
 
+@pytest.fixture
+def fresh_datasets_cache(tmp_path, monkeypatch):
+    """A new datasets cache per run (a cached split prints no bar), bars back on afterwards."""
+    import datasets
+
+    runs = iter(range(100))
+
+    def new_cache():
+        monkeypatch.setattr(datasets.config, "HF_DATASETS_CACHE", tmp_path / f"c{next(runs)}")
+
+    yield new_cache
+    datasets.enable_progress_bars()
+
+
+@pytest.mark.parametrize("verb", ["train", "evaluate"])
+def test_quiet_means_no_datasets_progress_bars(
+    verb, tiny_repo, tmp_path, fresh_datasets_cache, capsys
+):
+    run = tmp_path / "run"
+    argv = {
+        "train": ["train", "dmf_none_rgb_rgb", str(tiny_repo), "--out", str(run), "--tiny"],
+        "evaluate": ["evaluate", str(tiny_repo), "--model", "dmf_none_rgb_rgb", "--tiny"],
+    }[verb] + ["--size", "32x18", "--batch-size", "4"]
+    if verb == "train":
+        argv += ["--max-steps", "1"]
+    fresh_datasets_cache()
+    assert main(argv) == 0
+    loud = capsys.readouterr()
+    assert "Generating" in loud.err + loud.out  # without --quiet the bars are there
+    fresh_datasets_cache()
+    assert main([*argv, "--quiet"]) == 0
+    quiet = capsys.readouterr()
+    assert "Generating" not in quiet.err + quiet.out
+    assert "%|" not in quiet.err  # nor any other tqdm bar
+
+
 _TRAIN_ONE_STEP = ["--size", "32x18", "--batch-size", "4", "--quiet", "--max-steps", "1"]
 
 
@@ -144,7 +213,7 @@ def test_train_offline_with_an_empty_cache_is_one_line(tiny_repo, tmp_path):
     home.mkdir()
     env = {k: v for k, v in os.environ.items() if not k.startswith(("HF_", "HUGGINGFACE_"))}
     env.update(HF_HUB_OFFLINE="1", HF_HOME=str(home))
-    cmd = [sys.executable, "-m", "tomd_datasets.cli", "train", "dmf_mixed_rgb_rgdd"]
+    cmd = [sys.executable, "-m", "model_zoo.cli", "train", "dmf_mixed_rgb_rgdd"]
     cmd += [str(tiny_repo), "--out", str(tmp_path / "run"), "--device", "cpu", *_TRAIN_ONE_STEP]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
     assert res.returncode == 2, res.stderr[-3000:]

@@ -16,7 +16,7 @@ import pytest
 import yaml
 
 from model_zoo.benchmark import Confusion, SubmissionError, write_leaderboard_site
-from tomd_datasets.cli import main
+from model_zoo.cli import main
 
 
 class Page(HTMLParser):
