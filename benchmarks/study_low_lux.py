@@ -57,9 +57,11 @@ DEFAULT_WORK = HERE / "out" / "study_low_lux"
 
 
 def _settings(args: argparse.Namespace) -> dict[str, Any]:
+    from tomd_datasets.dataset.schema import FORMAT_VERSION
     from tomd_datasets.synth import world
 
     return {
+        "dataset_format": FORMAT_VERSION,
         "world": {
             "seed": args.world_seed,
             "sequences": args.sequences,
