@@ -27,8 +27,8 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Iterable, Iterator, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from pathlib import Path
 from typing import Any
@@ -340,18 +340,21 @@ class _Buffer:
 
 def _tallied(sample: Sample, rep: FrameReport) -> Sample:
     """``sample`` with its decodes counted in ``rep`` (see :meth:`FrameReport.check`)."""
-    inner = sample.decode
 
-    def decode() -> Any:
-        try:
-            value = inner()
-        except DecodeError as err:
-            rep.decoded(sample.stream, err)
-            raise
-        rep.decoded(sample.stream)
-        return value
+    def counted(fn: Callable[[], Any]) -> Callable[[], Any]:
+        def run() -> Any:
+            try:
+                value = fn()
+            except DecodeError as err:
+                rep.decoded(sample.stream, err)
+                raise
+            rep.decoded(sample.stream)
+            return value
 
-    return Sample(sample.stream, sample.timestamp_ns, sample.topic, decode)
+        return run
+
+    encoded = None if sample.encoded is None else counted(sample.encoded)
+    return replace(sample, decode=counted(sample.decode), encoded=encoded)
 
 
 def assemble_frames(
