@@ -265,7 +265,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     if args.out is not None:
         print(f"wrote {write_result(result, args.out)}")
     if args.update_card:
-        from .cards import write_model_card
+        from .benchmark.cards import write_model_card
 
         print(f"wrote {write_model_card(model, result, args.weights)}")
     return 0
@@ -316,7 +316,7 @@ def _cmd_leaderboard(args: argparse.Namespace) -> int:
         for path in board.write(args.out):
             print(f"wrote {path}")
     if args.html is not None:
-        from .site import write_leaderboard_site
+        from .benchmark.site import write_leaderboard_site
 
         site = write_leaderboard_site(
             args.results, args.html, split=args.split, dataset=reference, title=args.title
