@@ -15,7 +15,8 @@ import numpy as np
 import numpy.typing as npt
 
 from tomd_datasets.synth._noise import F64, rng_for
-from tomd_datasets.synth._terrain import Terrain, Trail
+from tomd_datasets.synth._terrain import Terrain
+from tomd_datasets.synth._trail import Trail
 
 __all__ = [
     "GRAVITY",
@@ -265,8 +266,16 @@ class Trajectory:
         # Near standstill the heading is the route direction.
         v_eff = vel + 1e-4 * heading_dir
         yaw = np.unwrap(np.arctan2(v_eff[:, 1], v_eff[:, 0]))
-        # Attitude from the ground under the wheels, then low-passed (tyres,
-        # suspension): the body rides the ground, not every blade of grass.
+        z, pitch, roll = self._ride(terrain, xy, yaw)
+        self._table = np.stack([xy[:, 0], xy[:, 1], z, yaw, pitch, roll], axis=1)
+        self._sigma = sigma
+
+    def _ride(self, terrain: Terrain, xy: F64, yaw: F64) -> tuple[F64, F64, F64]:
+        """Height, pitch and roll of the body at positions ``xy`` heading ``yaw``.
+
+        From the ground under the wheels, then low-passed (tyres, suspension):
+        the body rides the ground, not every blade of grass.
+        """
         cy, sy = np.cos(yaw), np.sin(yaw)
         hw = []
         for fwd, lft in self.WHEELS:
@@ -286,10 +295,7 @@ class Trajectory:
         def smooth(v: F64) -> F64:
             return np.convolve(np.pad(v, 3 * k, mode="edge"), ker, mode="valid")
 
-        self._table = np.stack(
-            [xy[:, 0], xy[:, 1], smooth(z), yaw, smooth(pitch), smooth(roll)], axis=1
-        )
-        self._sigma = sigma
+        return smooth(z), smooth(pitch), smooth(roll)
 
     # -- evaluation -----------------------------------------------------------
     def _knots(self, tau: F64) -> F64:

@@ -25,11 +25,11 @@ from tomd_datasets.synth._noise import F32, F64, Grid, Tile, make_tile, rng_for
 from tomd_datasets.synth._objects import (
     BUSH,
     Primitives,
-    ShadowMaps,
     expand_rects,
     intersect,
     normals,
 )
+from tomd_datasets.synth._shadows import ShadowMaps
 from tomd_datasets.synth._terrain import Terrain
 
 __all__ = ["GRASS", "SKY", "TRAIL", "Camera", "Hits", "Lidar", "Scene", "SceneLight"]

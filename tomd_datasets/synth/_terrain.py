@@ -1,4 +1,4 @@
-"""Trail centreline, terrain heightfield and ray–terrain intersection.
+"""Terrain heightfield, carved by the trail (:mod:`._trail`), and ray–terrain intersection.
 
 World frame: ENU metres (x east, y north, z up), origin at the GNSS datum.
 
@@ -20,167 +20,53 @@ Camera and LiDAR use this one routine, which is what makes their depths agree.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, fields
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 
 from tomd_datasets.synth._noise import F32, F64, FArr, Grid, LatticeField, Tile, make_tile, rng_for
+from tomd_datasets.synth._trail import Trail
 
-__all__ = ["Terrain", "Trail", "make_trail"]
+__all__ = ["Terrain"]
 
 #: The most a Newton step may exceed the safe (Lipschitz) step.
 _OMEGA = 4.0
 _MAX_ITER = 400
+_EPS = np.float32(1e-6)
+
+
+class _Xyz(NamedTuple):
+    """Per-ray coordinates (N,) of origins or directions."""
+
+    x: F32
+    y: F32
+    z: F32
 
 
 @dataclass(frozen=True)
-class Trail:
-    """A winding single-track trail: a smooth curve with its cross-section.
+class _Marching:
+    """The rays a cast still marches and the loop's per-ray constants (indexed alike)."""
 
-    In trail coordinates ``(a, b)`` (``a`` along the mean heading, ``b`` to its
-    left, metres) the centreline is ``b = f(a) = Σ A_k sin(k_k a + φ_k)``.
+    idx: npt.NDArray[np.intp]  # each ray's index among the cast's rays
+    ox: F32
+    oy: F32
+    oz: F32
+    dx: F32
+    dy: F32
+    dz: F32
+    hxy: F32  # horizontal length of the direction
+    t_end: F32  # where the ray leaves the world or reaches t_far
+    tol_b: F32  # hit tolerance per unit t
+    den_f: F32  # safe-step denominators: fine grid, coarse grid
+    den_c: F32
+    climb_c: npt.NDArray[np.bool_]  # climbs faster than the coarse grid's slope bound
+    reach: F32  # t within which the local slope bound holds
 
-    Attributes:
-        origin: world xy (m) of ``a = b = 0``.
-        heading: mean heading of the trail, radians from east, counter-clockwise.
-        amps, wavenumbers, phases: the centreline's sinusoids (m, rad/m, rad).
-        half_width: mean half-width (m); the trail is ``2·half_width`` wide.
-        depth: mean depth (m) the trail is worn below the surrounding ground.
-        var_k, var_phase: along-track variation of width and depth.
-        a_table, s_table: arc length ``s(a)`` (m) tabulated every 1 cm.
-    """
-
-    origin: F64
-    heading: float
-    amps: F64
-    wavenumbers: F64
-    phases: F64
-    half_width: float
-    depth: float
-    var_k: F64
-    var_phase: F64
-    a_table: F64
-    s_table: F64
-
-    # -- centreline -----------------------------------------------------------
-    def lateral(self, a: FArr) -> F64:
-        a64 = np.asarray(a, np.float64)[..., None]
-        return np.asarray(np.sum(self.amps * np.sin(self.wavenumbers * a64 + self.phases), axis=-1))
-
-    def lateral_d1(self, a: FArr) -> F64:
-        a64 = np.asarray(a, np.float64)[..., None]
-        k = self.wavenumbers
-        return np.asarray(np.sum(self.amps * k * np.cos(k * a64 + self.phases), axis=-1))
-
-    @property
-    def axes(self) -> tuple[F64, F64]:
-        u = np.array([np.cos(self.heading), np.sin(self.heading)])
-        n = np.array([-np.sin(self.heading), np.cos(self.heading)])
-        return u, n
-
-    def centre(self, a: FArr) -> F64:
-        """World xy (…, 2) of the centreline at trail coordinate ``a``."""
-        u, n = self.axes
-        a64 = np.asarray(a, np.float64)
-        f = self.lateral(a64)
-        return self.origin + a64[..., None] * u + f[..., None] * n
-
-    def to_trail(self, x: FArr, y: FArr) -> tuple[F64, F64]:
-        """World (x, y) → trail (a, b)."""
-        u, n = self.axes
-        dx = np.asarray(x, np.float64) - self.origin[0]
-        dy = np.asarray(y, np.float64) - self.origin[1]
-        return dx * u[0] + dy * u[1], dx * n[0] + dy * n[1]
-
-    def offset(self, x: FArr, y: FArr) -> tuple[F64, F64]:
-        """Closest centreline coordinate ``a*`` and signed distance (m, left +).
-
-        Three Gauss-Newton steps on the squared distance from the point to the
-        curve, started at the point's own ``a``; exact to < 1 mm within a few
-        metres of the trail, which is where the cross-section matters.
-        """
-        a, b = self.to_trail(x, y)
-        s = a.copy()
-        for _ in range(3):
-            # Gauss-Newton (the curvature term dropped) cannot diverge: the
-            # denominator is ≥ 1 and the step is bounded.
-            f = self.lateral(s)
-            f1 = self.lateral_d1(s)
-            step = ((s - a) + (f - b) * f1) / (1.0 + f1 * f1)
-            s = s - np.clip(step, -2.0, 2.0)
-        f = self.lateral(s)
-        f1 = self.lateral_d1(s)
-        # Distance to the curve point itself (never below the true distance, so the
-        # trail cannot appear where it is not), signed by the side of the tangent.
-        side = np.where((b - f) - f1 * (a - s) >= 0.0, 1.0, -1.0)
-        d = side * np.hypot(a - s, b - f)
-        return s, d
-
-    def half_width_at(self, a: FArr) -> F64:
-        a64 = np.asarray(a, np.float64)
-        return np.asarray(
-            self.half_width * (1.0 + 0.14 * np.sin(self.var_k[0] * a64 + self.var_phase[0]))
-        )
-
-    def depth_at(self, a: FArr) -> F64:
-        a64 = np.asarray(a, np.float64)
-        return np.asarray(
-            self.depth * (1.0 + 0.3 * np.sin(self.var_k[1] * a64 + self.var_phase[1]))
-        )
-
-    # -- arc length -----------------------------------------------------------
-    def a_of_s(self, s: npt.ArrayLike) -> F64:
-        return np.interp(np.asarray(s, np.float64), self.s_table, self.a_table)
-
-
-def make_trail(seed: int, length_m: float, half_width: float, depth: float) -> Trail:
-    """The world's trail, from ``seed``; arc length tabulated over ``[-20, length+20]`` m."""
-    rng = rng_for(seed, "world/trail")
-    heading = float(rng.uniform(-np.pi, np.pi))
-    # Wavelengths (m) and amplitudes (m) of the winding: max heading deviation
-    # ≈ 40°, tightest radius ≈ 3 m — a footpath, not a road.
-    wl = np.array([rng.uniform(22, 34), rng.uniform(9, 13), rng.uniform(4.5, 6.0)])
-    amps = np.array([rng.uniform(0.9, 1.4), rng.uniform(0.3, 0.45), rng.uniform(0.06, 0.12)])
-    k = 2 * np.pi / wl
-    phases = rng.uniform(0, 2 * np.pi, 3)
-    var_k = 2 * np.pi / np.array([rng.uniform(6, 11), rng.uniform(4, 8)])
-    var_phase = rng.uniform(0, 2 * np.pi, 2)
-    a_table = np.arange(-20.0, length_m + 20.0 + 0.01, 0.01)
-    trail = Trail(
-        origin=np.zeros(2),
-        heading=heading,
-        amps=amps,
-        wavenumbers=k,
-        phases=phases,
-        half_width=half_width,
-        depth=depth,
-        var_k=var_k,
-        var_phase=var_phase,
-        a_table=a_table,
-        s_table=np.zeros(1),
-    )
-    f1 = trail.lateral_d1(a_table)
-    ds = np.sqrt(1.0 + f1 * f1)
-    s = np.concatenate([[0.0], np.cumsum(0.5 * (ds[1:] + ds[:-1]) * 0.01)])
-    s -= np.interp(0.0, a_table, s)
-    # Shift the origin so that the centreline passes through the world origin at a = 0.
-    _u, n = trail.axes
-    origin = -trail.lateral(np.array(0.0)) * n
-    return Trail(
-        origin=np.asarray(origin, np.float64),
-        heading=heading,
-        amps=amps,
-        wavenumbers=k,
-        phases=phases,
-        half_width=half_width,
-        depth=depth,
-        var_k=var_k,
-        var_phase=var_phase,
-        a_table=a_table,
-        s_table=s,
-    )
+    def take(self, k: npt.NDArray[np.intp]) -> _Marching:
+        """The rays ``k`` of these."""
+        return _Marching(*(getattr(self, f.name)[k] for f in fields(self)))
 
 
 def _smoothstep(x: F64) -> F64:
@@ -436,56 +322,69 @@ class Terrain:
         """
         n = dirs.shape[0]
         orig = np.broadcast_to(np.asarray(origin, np.float64), (n, 3))
-        ox_all = np.ascontiguousarray(orig[:, 0], np.float32)
-        oy_all = np.ascontiguousarray(orig[:, 1], np.float32)
-        oz_all = np.ascontiguousarray(orig[:, 2], np.float32)
-        dx = np.ascontiguousarray(dirs[:, 0], np.float32)
-        dy = np.ascontiguousarray(dirs[:, 1], np.float32)
-        dz = np.ascontiguousarray(dirs[:, 2], np.float32)
-        hxy = np.sqrt(dx * dx + dy * dy)
-        t_end = np.minimum(np.asarray(t_far, np.float32), self._exit(ox_all, oy_all, dx, dy))
-        dlen = np.sqrt(hxy * hxy + dz * dz)
+        o = _Xyz(*(np.ascontiguousarray(orig[:, c], np.float32) for c in range(3)))
+        d = _Xyz(*(np.ascontiguousarray(dirs[:, c], np.float32) for c in range(3)))
+        hxy = np.sqrt(d.x * d.x + d.y * d.y)
+        t_end = np.minimum(np.asarray(t_far, np.float32), self._exit(o.x, o.y, d.x, d.y))
+        dlen = np.sqrt(hxy * hxy + d.z * d.z)
         t_out = np.full(n, np.inf, np.float32)
 
         # The ground within horizontal distance r of the origin lies below
         # M(o) + δ + L_c·r (macro slope bound L_c, fine detail within δ of the
         # macro), so a ray climbing faster than L_c from above M(o) + δ is sky.
-        m_o = self.coarse(ox_all, oy_all)
-        cone_ok = oz_all > m_o + np.float32(self.detail_max)
-        alive = (t_end > t_near) & ~(cone_ok & (dz >= self.lip_macro * hxy))
-        alive &= dz < self.lip_fine * hxy
-        idx = np.flatnonzero(alive)
-        t0 = np.broadcast_to(np.asarray(t_start, np.float32), (n,))[idx]
+        m_o = self.coarse(o.x, o.y)
+        cone_ok = o.z > m_o + np.float32(self.detail_max)
+        alive = (t_end > t_near) & ~(cone_ok & (d.z >= self.lip_macro * hxy))
+        alive &= d.z < self.lip_fine * hxy
+        rays = self._marching(np.flatnonzero(alive), o, d, hxy, t_end, dlen)
+        t0 = np.broadcast_to(np.asarray(t_start, np.float32), (n,))[rays.idx]
         t0 = np.maximum(t0, np.float32(t_near))
-        dxa, dya, dza, hxya, tea, dla = (v[idx] for v in (dx, dy, dz, hxy, t_end, dlen))
-        ox, oy, oz = ox_all[idx], oy_all[idx], oz_all[idx]
-        if idx.size:
+        if rays.idx.size:
             # A start guess already under ground falls back to the origin.
-            h0 = self._smooth_lip(ox + t0 * dxa, oy + t0 * dya)[0]
-            under = (oz + t0 * dza) - h0 <= 0
+            h0 = self._smooth_lip(rays.ox + t0 * rays.dx, rays.oy + t0 * rays.dy)[0]
+            under = (rays.oz + t0 * rays.dz) - h0 <= 0
             t0[under] = np.float32(t_near)
+        self._march(rays, t0, t_out)
+        gx_out, gy_out = self._polish(t_out, o, d, dlen)
+        return t_out, gx_out, gy_out
+
+    def _marching(
+        self, idx: npt.NDArray[np.intp], o: _Xyz, d: _Xyz, hxy: F32, t_end: F32, dlen: F32
+    ) -> _Marching:
+        """The rays ``idx`` of a cast, with the per-ray constants of the marching loop."""
+        hxya, dza = hxy[idx], d.z[idx]
+        den_c = np.float32(self.lip_coarse) * hxya - dza
+        return _Marching(
+            idx=idx,
+            ox=o.x[idx],
+            oy=o.y[idx],
+            oz=o.z[idx],
+            dx=d.x[idx],
+            dy=d.y[idx],
+            dz=dza,
+            hxy=hxya,
+            t_end=t_end[idx],
+            tol_b=np.float32(0.0006) * dlen[idx],
+            den_f=np.maximum(np.float32(self.lip_fine) * hxya - dza, _EPS),
+            den_c=np.maximum(den_c, _EPS),
+            climb_c=den_c <= 0,
+            reach=np.float32(self._lip_reach) / np.maximum(hxya, _EPS),
+        )
+
+    def _march(self, m: _Marching, t0: F32, t_out: F32) -> None:
+        """March rays ``m`` from ``t0`` on ``S``; write each hit into ``t_out`` (by ``m.idx``)."""
         ta = t0
         tp = ta.copy()
-        gp = np.full(idx.size, np.inf, np.float32)
-        live = np.ones(idx.size, bool)
-        eps = np.float32(1e-6)
-        den_f = np.maximum(np.float32(self.lip_fine) * hxya - dza, eps)
-        den_c = np.float32(self.lip_coarse) * hxya - dza
-        climb_c = den_c <= 0
-        den_c = np.maximum(den_c, eps)
-        reach = np.float32(self._lip_reach) / np.maximum(hxya, eps)
+        gp = np.full(m.idx.size, np.inf, np.float32)
+        live = np.ones(m.idx.size, bool)
         omega = np.float32(_OMEGA)
         tol_a = np.float32(0.002)
-        tol_b = np.float32(0.0006) * dla
         for _ in range(_MAX_ITER):
-            if idx.size == 0:
+            if m.idx.size == 0:
                 break
-            px = ox + ta * dxa
-            py = oy + ta * dya
-            pz = oz + ta * dza
-            h, gx, gy, lip, inside = self._smooth_lip(px, py)
-            g = pz - h
-            done = g < tol_a + tol_b * ta
+            h, gx, gy, lip, inside = self._smooth_lip(m.ox + ta * m.dx, m.oy + ta * m.dy)
+            g = (m.oz + ta * m.dz) - h
+            done = g < tol_a + m.tol_b * ta
             if done.any():
                 c = np.flatnonzero(done & live)
                 gc = g[c]
@@ -493,50 +392,49 @@ class Terrain:
                 frac = gp[c] / np.maximum(gp[c] - gc, np.float32(1e-9))
                 frac = np.where(np.isfinite(frac), frac, np.float32(0.0))
                 ts = np.where(gc < 0, tp[c] + frac * (ta[c] - tp[c]), ta[c])
-                ok = ts <= tea[c]
-                t_out[idx[c[ok]]] = ts[ok]
+                ok = ts <= m.t_end[c]
+                t_out[m.idx[c[ok]]] = ts[ok]
                 live &= ~done
             # Safe step: the local slope bound (valid within `reach` horizontally),
             # or the global one, whichever goes farther.
-            s_loc = np.minimum(g / np.maximum(lip * hxya - dza, eps), reach)
+            s_loc = np.minimum(g / np.maximum(lip * m.hxy - m.dz, _EPS), m.reach)
             if inside.all():
-                s_safe = np.maximum(s_loc, g / den_f)
-                live &= ta <= tea
+                s_safe = np.maximum(s_loc, g / m.den_f)
+                live &= ta <= m.t_end
             else:
-                s_safe = np.maximum(s_loc, g / np.where(inside, den_f, den_c))
-                live &= (ta <= tea) & ~(climb_c & ~inside)
+                s_safe = np.maximum(s_loc, g / np.where(inside, m.den_f, m.den_c))
+                live &= (ta <= m.t_end) & ~(m.climb_c & ~inside)
             # Newton step on the local tangent plane, trusted up to `omega` safe
             # steps: it converges in one or two steps on smooth ground, and an
             # overshoot is caught below ground and solved by the secant above.
-            closing = gx * dxa + gy * dya - dza
-            s_newton = np.float32(0.97) * g / np.maximum(closing, eps)
+            closing = gx * m.dx + gy * m.dy - m.dz
+            s_newton = np.float32(0.97) * g / np.maximum(closing, _EPS)
             step = np.maximum(s_safe, np.minimum(s_newton, omega * s_safe))
             if np.count_nonzero(live) < 0.7 * live.size:
                 k = np.flatnonzero(live)
-                state: tuple[npt.NDArray[Any], ...] = (
-                    idx, ta, g, step, dxa, dya, dza, hxya, tea, tol_b, den_f, den_c, climb_c, reach
-                )  # fmt: skip
-                kept = [v[k] for v in state]
-                idx, ta, g, step, dxa, dya, dza, hxya, tea, tol_b, den_f, den_c, climb_c, reach = (
-                    kept
-                )
-                ox, oy, oz = ox[k], oy[k], oz[k]
+                m = m.take(k)
+                ta, g, step = ta[k], g[k], step[k]
                 live = np.ones(k.size, bool)
             tp = ta
             gp = g
             ta = ta + step
 
+    def _polish(self, t_out: F32, o: _Xyz, d: _Xyz, dlen: F32) -> tuple[F32, F32]:
+        """Refine the hits of ``t_out`` on the full surface; its gradient there (0: no hit).
+
+        One Newton step on the full surface adds the grass relief (the marching
+        stopped within a few mm of S, and the relief is a few mm); the gradient
+        found there is the surface normal's.
+        """
+        n = t_out.size
         hit = np.flatnonzero(np.isfinite(t_out))
         gx_out = np.zeros(n, np.float32)
         gy_out = np.zeros(n, np.float32)
         if hit.size:
             th = t_out[hit]
-            hdx, hdy, hdz = dx[hit], dy[hit], dz[hit]
-            ox, oy, oz = ox_all[hit], oy_all[hit], oz_all[hit]
-            lim = np.float32(0.05) / np.maximum(dlen[hit], eps)
-            # One Newton step on the full surface adds the grass relief (the
-            # marching stopped within a few mm of S, and the relief is a few mm);
-            # the gradient found there is the surface normal's.
+            hdx, hdy, hdz = d.x[hit], d.y[hit], d.z[hit]
+            ox, oy, oz = o.x[hit], o.y[hit], o.z[hit]
+            lim = np.float32(0.05) / np.maximum(dlen[hit], _EPS)
             h, gxs, gys = self.surface(ox + th * hdx, oy + th * hdy)
             f = (oz + th * hdz) - h
             fp = hdz - gxs * hdx - gys * hdy
@@ -545,7 +443,7 @@ class Terrain:
             t_out[hit] = th + np.clip(dt, -lim, lim)
             gx_out[hit] = gxs
             gy_out[hit] = gys
-        return t_out, gx_out, gy_out
+        return gx_out, gy_out
 
     def _exit(self, ox: F32, oy: F32, dx: F32, dy: F32) -> F32:
         """Ray parameter where each ray leaves the terrain's xy box."""

@@ -25,7 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
+from tomd_datasets.dataset.plan import assign_random
 from tomd_datasets.errors import ConfigError
+from tomd_datasets.labels import ILLUMINATION_LEVELS, illumination_level
 from tomd_datasets.synth._light import lighting_for
 from tomd_datasets.synth.world import SynthConfig, mask_stamps, sequence_name, sequence_world
 
@@ -99,8 +101,6 @@ def place_test_stretches(
     nearest an even spread. Raises :class:`ConfigError` when the route is too
     short for one stretch and its buffers.
     """
-    from tomd_datasets.labels import ILLUMINATION_LEVELS, illumination_level
-
     world = sequence_world(cfg, 0)
     s_lo, s_hi = world.route_span
     if s_hi - s_lo < test_len + 2 * buffer:
@@ -157,8 +157,6 @@ def paper_splits(
     8:1:1 with the seeded permutation ``tomd convert`` uses; the others are
     ``skip``. Returns the splits and how each sequence was annotated.
     """
-    from tomd_datasets.dataset.plan import assign_random
-
     if not 0 <= full < cfg.sequences:
         raise ConfigError(f"fully annotated sequence {full} is outside 0..{cfg.sequences - 1}")
     kinds = [lighting_for(cfg.seed, i).name for i in range(cfg.sequences)]
