@@ -62,7 +62,7 @@ class _Marching:
     den_f: F32  # safe-step denominators: fine grid, coarse grid
     den_c: F32
     climb_c: npt.NDArray[np.bool_]  # climbs faster than the coarse grid's slope bound
-    reach: F32  # t within which the local slope bound holds
+    reach: FArr  # t within which the local slope bound holds
 
     def take(self, k: npt.NDArray[np.intp]) -> _Marching:
         """The rays ``k`` of these."""
