@@ -1,24 +1,36 @@
-"""The dataset card: generated YAML front matter + the prose template of ``loading_script/``.
+"""The dataset card: ``huggingface_hub``'s ``DatasetCard.from_template`` over ``loading_script/``.
 
 The YAML's ``configs:`` (data files per split) and ``dataset_info:`` (features,
 split sizes) are generated from ``tomd_info.json`` and the schema, never hand
 edited; ``datasets`` reads both (``dataset_info`` split sizes are verified when
-a split is loaded).
+a split is loaded). The prose is the Jinja template ``card_template.md``
+(``{{ card_data }}`` is the YAML), filled by :func:`card_from_template`, which
+the model cards use too.
 """
 
 from __future__ import annotations
 
-import re
+from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
+
+import jinja2
+import jinja2.meta
+import yaml
 
 from tomd_datasets._markdown import markdown_table
 from tomd_datasets.dataset import schema
 from tomd_datasets.errors import DatasetError
 
-__all__ = ["card_data", "card_yaml", "render_card", "template_dir"]
+if TYPE_CHECKING:
+    from huggingface_hub import CardData, RepoCard
 
-_PLACEHOLDER = re.compile(r"\{\{(\w+)\}\}")
+__all__ = ["card_data", "card_from_template", "card_yaml", "render_card", "template_dir"]
+
+_TEMPLATE = "card_template.md"
+_METADATA = "card_metadata.yaml"
+
+CardT = TypeVar("CardT", bound="RepoCard")
 
 
 def template_dir() -> Path:
@@ -28,22 +40,49 @@ def template_dir() -> Path:
         DatasetError: the folder is missing (an installation without it).
     """
     try:  # an installed wheel ships the folder as tomd_datasets.loading_script
-        from importlib import resources
-
         shipped = Path(str(resources.files("tomd_datasets.loading_script")))
-        if (shipped / "card_template.md").is_file():
+        if (shipped / _TEMPLATE).is_file():
             return shipped
     except (ModuleNotFoundError, TypeError):
         pass
     here = Path(__file__).resolve()
     for anc in here.parents:
         cand = anc / "loading_script"
-        if (cand / "card_template.md").is_file():
+        if (cand / _TEMPLATE).is_file():
             return cand
     raise DatasetError(
-        "loading_script/card_template.md not found next to the tomd_datasets package; "
+        f"loading_script/{_TEMPLATE} not found next to the tomd_datasets package; "
         "install tomd-datasets from its source tree (pip install -e .)"
     )
+
+
+def card_from_template(
+    card_cls: type[CardT],
+    data: CardData,
+    template: Path,
+    *,
+    error: type[Exception] = DatasetError,
+    **values: object,
+) -> CardT:
+    """``card_cls.from_template(data, template_path=template, **values)``, names checked first.
+
+    ``card_cls`` is ``huggingface_hub``'s ``DatasetCard`` or ``ModelCard`` and
+    ``data`` its card data; the template writes the YAML as ``{{ card_data }}``.
+    Jinja leaves an unknown name empty; here it is an error instead.
+
+    Raises:
+        error: the template names a value that is not given, or is not valid Jinja.
+    """
+    text = template.read_text(encoding="utf-8")
+    try:
+        names = jinja2.meta.find_undeclared_variables(jinja2.Environment().parse(text))
+    except jinja2.TemplateSyntaxError as err:
+        raise error(f"{template}: line {err.lineno}: {err.message}") from err
+    unknown = sorted(names - set(values) - {"card_data"})
+    if unknown:
+        raise error(f"{template}: unknown placeholder(s) {', '.join(unknown)}")
+    card: CardT = card_cls.from_template(data, template_path=str(template), **values)
+    return card
 
 
 def _dropped(acc: dict[str, Any]) -> str:
@@ -76,7 +115,7 @@ def card_data(info: dict[str, Any], static: dict[str, Any] | None = None) -> Any
     ``MetadataConfigs`` and ``dataset_info:`` by ``DatasetInfosDict`` (features,
     ``SplitDict`` sizes), so the YAML is what ``datasets`` itself writes.
     """
-    import datasets
+    import datasets  # heavy: datasets and huggingface_hub, only when a card is written
     from datasets.info import DatasetInfo, DatasetInfosDict
     from datasets.splits import SplitDict, SplitInfo
     from datasets.utils.metadata import MetadataConfigs
@@ -137,100 +176,105 @@ def _pass_through(info: dict[str, Any]) -> str:
     return "; ".join(parts) + "." if parts else "no images."
 
 
+def _configs_table(info: dict[str, Any]) -> str:
+    rows = [
+        [
+            f"`{name}`" + (" (default)" if name == info["default_config"] else ""),
+            ", ".join(f"`{s}`" for s in c["splits"]),
+            sum(
+                v["num_examples"]
+                for s, v in c["splits"].items()
+                if s not in schema.TEST_GROUPS.values()
+            ),
+        ]
+        for name, c in info["configs"].items()
+    ]
+    return markdown_table(["config", "splits", "frames"], rows)
+
+
+def _splits_table(info: dict[str, Any]) -> str:
+    rows = [
+        [
+            f"`{name}`",
+            f"`{s}`",
+            v["num_examples"],
+            len(v["files"]),
+            ", ".join(f"`{p}`" for p in v["patterns"]),
+        ]
+        for name, c in info["configs"].items()
+        for s, v in c["splits"].items()
+    ]
+    return markdown_table(["config", "split", "frames", "files", "data_files"], rows)
+
+
+def _sources_table(info: dict[str, Any]) -> str:
+    rows = []
+    for s in info["sources"]:
+        acc = info["accounting"][s["sequence"]]
+        rows.append(
+            [
+                f"`{s['sequence']}`",
+                s["kind"],
+                "x".join(str(v) for v in s["image_size"]),
+                s["calibration"],
+                acc["lidar_read"],
+                acc["kept"],
+                _dropped(acc),
+                acc["annotations"]["matched"],
+                _messages(acc),
+            ]
+        )
+    header = [
+        "sequence",
+        "kind",
+        "image",
+        "calibration",
+        "LiDAR read",
+        "frames kept",
+        "dropped (by reason)",
+        "labelled",
+        "messages read",
+    ]
+    return markdown_table(header, rows)
+
+
+def _notes(info: dict[str, Any]) -> str:
+    notes = [*info.get("notes", [])]
+    for c in info["configs"].values():
+        notes += c.get("notes", [])
+    notes += [f"{k} omitted: {v}" for k, v in info.get("omitted", {}).items()]
+    return "\n".join(f"- {n}" for n in notes)
+
+
 def render_card(info: dict[str, Any], *, repo: str = "tomd") -> str:
     """README.md text: YAML front matter, then the template's prose filled from ``info``.
 
     Raises:
         DatasetError: the template is missing or names an unknown placeholder.
     """
-    import yaml
-    from huggingface_hub import DatasetCard
+    from huggingface_hub import DatasetCard  # heavy: as card_data
 
     tdir = template_dir()
-    static = yaml.safe_load((tdir / "card_metadata.yaml").read_text(encoding="utf-8")) or {}
-    data = card_data(info, static)
-    configs_rows = []
-    split_rows = []
-    for name, c in info["configs"].items():
-        configs_rows.append(
-            [
-                f"`{name}`" + (" (default)" if name == info["default_config"] else ""),
-                ", ".join(f"`{s}`" for s in c["splits"]),
-                sum(
-                    v["num_examples"]
-                    for s, v in c["splits"].items()
-                    if s not in schema.TEST_GROUPS.values()
-                ),
-            ]
-        )
-        for s, v in c["splits"].items():
-            split_rows.append(
-                [
-                    f"`{name}`",
-                    f"`{s}`",
-                    v["num_examples"],
-                    len(v["files"]),
-                    ", ".join(f"`{p}`" for p in v["patterns"]),
-                ]
-            )
-    notes = [*info.get("notes", [])]
-    for c in info["configs"].values():
-        notes += c.get("notes", [])
-    notes += [f"{k} omitted: {v}" for k, v in info.get("omitted", {}).items()]
-    cols = [[f"`{k}`", v] for k, v in schema.COLUMNS.items()]
-    srcs = [
-        [
-            f"`{s['sequence']}`",
-            s["kind"],
-            "x".join(str(v) for v in s["image_size"]),
-            s["calibration"],
-            info["accounting"][s["sequence"]]["lidar_read"],
-            info["accounting"][s["sequence"]]["kept"],
-            _dropped(info["accounting"][s["sequence"]]),
-            info["accounting"][s["sequence"]]["annotations"]["matched"],
-            _messages(info["accounting"][s["sequence"]]),
-        ]
-        for s in info["sources"]
-    ]
-    ratios = ":".join(f"{r:g}" for r in info["settings"]["ratios"])
-    values = {
-        "writer": info["writer"],
-        "requires": info["requires"],
-        "format_version": info["format_version"],
-        "repo": repo,
-        "ratios": ratios,
-        "seed": str(info["settings"]["seed"]),
-        "completion": info["settings"]["completion"],
-        "license": info["settings"]["license"],
-        "configs_table": markdown_table(["config", "splits", "frames"], configs_rows),
-        "splits_table": markdown_table(
-            ["config", "split", "frames", "files", "data_files"], split_rows
+    static = yaml.safe_load((tdir / _METADATA).read_text(encoding="utf-8")) or {}
+    card = card_from_template(
+        DatasetCard,
+        card_data(info, static),
+        tdir / _TEMPLATE,
+        writer=info["writer"],
+        requires=info["requires"],
+        format_version=info["format_version"],
+        repo=repo,
+        ratios=":".join(f"{r:g}" for r in info["settings"]["ratios"]),
+        seed=str(info["settings"]["seed"]),
+        completion=info["settings"]["completion"],
+        license=info["settings"]["license"],
+        configs_table=_configs_table(info),
+        splits_table=_splits_table(info),
+        pass_through=_pass_through(info),
+        notes=_notes(info),
+        columns_table=markdown_table(
+            ["column", "content"], [[f"`{k}`", v] for k, v in schema.COLUMNS.items()]
         ),
-        "pass_through": _pass_through(info),
-        "notes": "\n".join(f"- {n}" for n in notes) if notes else "",
-        "columns_table": markdown_table(["column", "content"], cols),
-        "sources_table": markdown_table(
-            [
-                "sequence",
-                "kind",
-                "image",
-                "calibration",
-                "LiDAR read",
-                "frames kept",
-                "dropped (by reason)",
-                "labelled",
-                "messages read",
-            ],
-            srcs,
-        ),
-    }
-    text = (tdir / "card_template.md").read_text(encoding="utf-8")
-
-    def fill(m: re.Match[str]) -> str:
-        key = m.group(1)
-        if key not in values:
-            raise DatasetError(f"{tdir / 'card_template.md'}: unknown placeholder {{{{{key}}}}}")
-        return str(values[key])
-
-    card = DatasetCard(f"---\n{data.to_yaml()}\n---\n\n{_PLACEHOLDER.sub(fill, text)}")
+        sources_table=_sources_table(info),
+    )
     return str(card)
