@@ -16,10 +16,9 @@ huggingface_hub's ``PyTorchModelHubMixin``, so it has ``save_pretrained``,
   :class:`PretrainedError` naming the tensors, not a silent partial load.
 * Every failure (missing repo/file, offline cache miss, corrupt file, config
   for another class) is a :class:`PretrainedError` chained to its cause.
-* The model card (``README.md``) states the architecture, the inputs with
-  their units and normalisation, the training data and metrics per
-  illumination when given, and, separately, what the paper reports for the
-  configuration.
+* The model card (``README.md``) is :mod:`model_zoo.model_card`'s
+  (``build_model_card``, ``eval_results`` and ``EVAL_DATASET`` are re-exported
+  here).
 """
 
 from __future__ import annotations
@@ -31,13 +30,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import torch
-from huggingface_hub import (
-    EvalResult,
-    ModelCard,
-    ModelCardData,
-    PyTorchModelHubMixin,
-    hf_hub_download,
-)
+from huggingface_hub import ModelCard, PyTorchModelHubMixin, hf_hub_download
 from huggingface_hub.errors import (
     EntryNotFoundError,
     HFValidationError,
@@ -48,14 +41,13 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_model
 from torch import Tensor, nn
 
-from tomd_datasets._markdown import markdown_table
 from tomd_datasets.dataset._errors import RepoIdError
 from tomd_datasets.dataset._repoid import check_revision, is_repo_id
-from tomd_datasets.illumination import ILLUMINATION_LEVELS, level_range
 
-from ._inputs import INPUTS, normalize_input, validate_inputs
-from ._registry import get_architecture, get_model_spec
+from ._inputs import normalize_input, validate_inputs
+from ._registry import get_architecture
 from .errors import ModelError
+from .model_card import EVAL_DATASET, build_model_card, eval_results
 
 __all__ = [
     "CONFIG_NAME",
@@ -522,200 +514,3 @@ def load_pretrained(
             "use model_zoo.from_pretrained() or model_zoo.load_weights() on purpose"
         )
     return model
-
-
-# -- model cards ---------------------------------------------------------------
-
-_METRIC_NAMES = (("accuracy", "Accuracy (%)"), ("iou", "IoU (%)"), ("f1", "F1 (%)"), ("fps", "FPS"))
-_SPLIT_LABELS = {
-    **{lv: f"{lv} ({level_range(lv)})" for lv in ILLUMINATION_LEVELS},
-    "unknown": "lux unknown",
-    "overall": "overall",
-}
-
-
-def _metrics_table(metrics: Mapping[str, Mapping[str, float]]) -> str:
-    columns = [
-        (key, label) for key, label in _METRIC_NAMES if any(key in m for m in metrics.values())
-    ]
-    rows = [
-        [_SPLIT_LABELS.get(split, split)]
-        + [f"{values[key]:.2f}" if key in values else "-" for key, _ in columns]
-        for split, values in metrics.items()
-    ]
-    return markdown_table(["illumination", *(label for _, label in columns)], rows)
-
-
-def _metrics_section(
-    metrics: Mapping[str, Mapping[str, float]], dataset: Mapping[str, str | None] | None
-) -> str:
-    ds = {**EVAL_DATASET, **{k: v for k, v in (dataset or {}).items() if v is not None}}
-    where = (
-        f"Measured on {ds['name']} (`{ds['type']}`), config `{ds['config']}`, split "
-        f"`{ds['split']}`"
-        + (f", metric version {ds['metric_version']}" if ds.get("metric_version") else "")
-        + " (per cent; also in this card's `model-index`)."
-    )
-    return where + "\n\n" + _metrics_table(metrics)
-
-
-def _first_line(cls: type) -> str:
-    doc = (cls.__doc__ or "").strip()
-    return doc.splitlines()[0] if doc else ""
-
-
-def _normalisation_notes(model: HubModel) -> list[str]:
-    keys = set(model.required_inputs)
-    notes = []
-    if "rgb" in keys:
-        notes.append("rgb: uint8 / 255 (float taken as [0, 1]), then ImageNet mean/std")
-    if keys & {"sparse_depth", "dense_depth", "rgd_s", "rgd_d"}:
-        notes.append(
-            f"depth (metres, 0 = none): clipped to {model.max_depth_m:g} m and divided by it"
-        )
-    if keys & {"rgd_s", "rgd_d"}:
-        notes.append("chromaticity r, g: used as is")
-    if "intrinsics" in keys:
-        notes.append("intrinsics: pixels of the fed resolution, used by the normal estimator")
-    return notes
-
-
-#: Metrics that go into the ``model-index`` (FPS does not: it is a property of the device).
-_EVAL_METRICS = (
-    ("accuracy", "Accuracy (%)"),
-    ("precision", "Precision (%)"),
-    ("recall", "Recall (%)"),
-    ("iou", "IoU (%)"),
-    ("f1", "F1 (%)"),
-)
-_LUX_SPLITS = ILLUMINATION_LEVELS
-#: Default ``dataset`` of :func:`eval_results`.
-EVAL_DATASET: Mapping[str, str] = {
-    "name": "TOMD",
-    "type": "tomd",
-    "config": "annotated",
-    "split": "test",
-}
-
-
-def eval_results(
-    model_name: str,
-    metrics: Mapping[str, Mapping[str, float]],
-    dataset: Mapping[str, str | None] | None = None,
-) -> list[EvalResult]:
-    """Per-level metrics as the Hub's ``model-index`` entries (task: semantic segmentation).
-
-    Each level is scored on the split of the converted repository that holds
-    exactly its frames: ``overall`` on ``dataset["split"]``; ``low`` / ``medium`` /
-    ``high`` of the ``test`` split on ``test_low`` / ``test_medium`` /
-    ``test_high`` (the pooled matrix of a level equals that split's own). A level
-    of another split (or ``unknown``) keeps the split and names the level in
-    ``metric_config``.
-
-    Args:
-        model_name: the card's model name (the Hub requires one with results).
-        metrics: ``{level: {metric: per cent}}``; keys other than accuracy,
-            precision, recall, iou and f1 (e.g. fps) are left out.
-        dataset: ``name`` (shown), ``type`` (the Hub dataset id when it is on the
-            Hub), ``config``, ``split``; missing keys from :data:`EVAL_DATASET`.
-    """
-    ds = {**EVAL_DATASET, **{k: v for k, v in (dataset or {}).items() if v is not None}}
-    split = str(ds["split"])
-    out = []
-    for level, values in metrics.items():
-        if level == "overall" or (split == "test" and level in _LUX_SPLITS):
-            level_split, level_config = (split if level == "overall" else f"test_{level}"), None
-        else:
-            level_split, level_config = split, level
-        label = _SPLIT_LABELS.get(level, level)
-        for key, title in _EVAL_METRICS:
-            if key not in values or values[key] is None or values[key] != values[key]:
-                continue  # absent or NaN: undefined for this level
-            out.append(
-                EvalResult(
-                    task_type="image-segmentation",
-                    task_name="Semantic segmentation (traversable path)",
-                    dataset_type=str(ds["type"]),
-                    dataset_name=str(ds["name"]),
-                    dataset_config=str(ds["config"]),
-                    dataset_split=level_split,
-                    metric_type=key,
-                    metric_name=f"{title}, {label}",
-                    metric_config=level_config,
-                    metric_value=round(float(values[key]), 4),
-                )
-            )
-    return out
-
-
-def build_model_card(
-    model: HubModel,
-    *,
-    training_data: str | None = None,
-    metrics: Mapping[str, Mapping[str, float]] | None = None,
-    dataset: Mapping[str, str | None] | None = None,
-    notes: str | None = None,
-) -> ModelCard:
-    """A model card for ``model`` (see :meth:`HubModel.generate_model_card`)."""
-    spec = None
-    if model.model_name is not None:
-        try:
-            spec = get_model_spec(model.model_name)
-        except ModelError:
-            spec = None
-    n_params = sum(p.numel() for p in model.parameters())
-    config = model.saved_config()
-    title = model.model_name or type(model).__name__
-    results = eval_results(title, metrics, dataset) if metrics else []
-    data = ModelCardData(
-        library_name="tomd-datasets",
-        license="mit",
-        pipeline_tag="image-segmentation",
-        tags=sorted({"tomd", "traversability", "off-road", "semantic-segmentation", "pytorch"}),
-        model_name=title if results else None,
-        eval_results=results or None,
-    )
-    rows = "\n".join(
-        f"| `{key}` | {INPUTS[key].shape} | {INPUTS[key].dtype} | {INPUTS[key].units} | "
-        f"{INPUTS[key].description} |"
-        for key in model.required_inputs
-    )
-    arch_lines = "\n".join(
-        f"- `{key}`: `{json.dumps(value)}`"
-        for key, value in sorted(config.items())
-        if key not in {"tomd_format_version", "inputs"}
-    )
-    example = ", ".join(f'"{key}": {key}' for key in model.required_inputs)
-    sections = [
-        f"# {title}",
-        spec.description if spec is not None and spec.description else _first_line(type(model)),
-        "## Architecture",
-        f"`{type(model).__name__}` from `model_zoo` (tomd-datasets): {_first_line(type(model))} "
-        f"{n_params:,} parameters. Configuration (`config.json`):\n\n" + arch_lines,
-        "## Inputs",
-        "`model(inputs)` takes a dict of raw tensors and returns logits "
-        f"`(B, {config.get('num_classes', 2)}, H, W)` at the input size (class 1 = traversable). "
-        "Normalisation happens inside the model: "
-        + "; ".join(_normalisation_notes(model))
-        + ".\n\n| key | shape | dtype | units | content |\n|---|---|---|---|---|\n"
-        + rows,
-        "## Usage",
-        "```python\nimport model_zoo\n"
-        'model = model_zoo.from_pretrained("ORG/NAME")  # or a local directory\n'
-        f"logits = model({{{example}}})\n"
-        "mask = logits.argmax(1)  # 1 = traversable\n```",
-        "## Training data",
-        training_data or "Not recorded with these weights.",
-        "## Metrics of these weights",
-        _metrics_section(metrics, dataset) if metrics else "Not evaluated.",
-    ]
-    if spec is not None and spec.paper:
-        sections += [
-            "## Reported in the paper for this configuration",
-            "Figures from the TOMD paper (Tables III-IV), not measured on these weights.\n\n"
-            + _metrics_table(spec.paper),
-        ]
-    if notes:
-        sections += ["## Notes", notes]
-    body = "\n\n".join(sections)
-    return ModelCard(f"---\n{data.to_yaml()}\n---\n\n{body}\n")
