@@ -1,21 +1,27 @@
 """Inline SVG charts for the leaderboard page, drawn in Python (no JavaScript, no library).
 
-Every text that reaches the markup goes through :func:`esc`; numbers are
-formatted here. Marks carry ``data-*`` attributes with their values, so a
-test (or a reader of the source) can check what is drawn.
+Markup is built with :class:`markupsafe.Markup` templates: every value that
+fills one is escaped by ``Markup.format`` (text and attribute values alike),
+and the charts are returned as ``Markup`` for the page's autoescaping
+template to insert as they are. Numbers are formatted here. Marks carry
+``data-*`` attributes with their values, so a test (or a reader of the
+source) can check what is drawn.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from html import escape
-from typing import Final
+from typing import Any, Final
+
+from markupsafe import Markup
 
 from tomd_datasets.illumination import ILLUMINATION_LEVELS, LOW_MAX_LUX, MEDIUM_MAX_LUX
 
-__all__ = ["PALETTE", "Series", "esc", "iou_lux_svg", "level_bars_svg"]
+from .metrics import Confusion
+
+__all__ = ["IOU_LUX_TITLE", "PALETTE", "Series", "frame_points", "iou_lux_svg", "level_bars_svg"]
 
 #: Okabe-Ito colours (distinguishable with the common colour-vision deficiencies).
 PALETTE: Final = (
@@ -28,6 +34,8 @@ PALETTE: Final = (
     "#F0E442",
     "#000000",
 )
+#: The IoU-lux chart's title (page and file).
+IOU_LUX_TITLE: Final = "IoU per frame against the frame's illuminance"
 _LUX_MIN, _LUX_MAX = 0.1, 100_000.0  # x range of the lux plot (log scale), lux
 _BANDS: Final = tuple(
     zip(
@@ -38,11 +46,16 @@ _BANDS: Final = tuple(
     )
 )
 _BAND_FILL: Final = dict(zip(ILLUMINATION_LEVELS, ("#e8e8f4", "#f4f4e8", "#fbf3e4"), strict=True))
-
-
-def esc(text: object) -> str:
-    """Text or attribute value, escaped for HTML and SVG (quotes included)."""
-    return escape(str(text), quote=True)
+_LINE: Final = Markup('<line x1="{}" x2="{}" y1="{}" y2="{}" stroke="{}"/>')
+_TEXT: Final = Markup('<text x="{}" y="{}" text-anchor="{}">{}</text>')
+_OPEN: Final = Markup(
+    '<svg xmlns="http://www.w3.org/2000/svg" id="{id}" class="chart" role="img" '
+    'aria-labelledby="{id}-title" viewBox="0 0 {w} {h}" width="{w}" height="{h}" '
+    'font-family="sans-serif" font-size="12">\n<title id="{id}-title">{title}</title>'
+)
+_Y_LABEL: Final = Markup(
+    '<text transform="translate(14 {}) rotate(-90)" text-anchor="middle">{}</text>'
+)
 
 
 def _n(x: float) -> str:
@@ -68,19 +81,74 @@ class Series:
     levels: Mapping[str, float] | None = None
 
 
-def _legend(series: Sequence[Series], x: float, y: float) -> list[str]:
-    out = ['<g class="legend">']
+def frame_points(result: Mapping[str, Any]) -> tuple[list[tuple[float, float, str]], int]:
+    """A result's ``(lux, IoU %, "sequence/timestamp")`` per frame, and how many were left out.
+
+    Frames without lux or without a defined IoU (no traversable pixel in truth
+    or prediction) have no point.
+    """
+    points, skipped = [], 0
+    for f in result.get("frames") or []:
+        iou = Confusion.from_dict(f["confusion"]).iou
+        if f.get("lux") is None or math.isnan(iou):
+            skipped += 1
+            continue
+        points.append((float(f["lux"]), 100.0 * iou, f"{f['sequence']}/{f['timestamp_ns']}"))
+    return points, skipped
+
+
+def _legend(series: Sequence[Series], x: float, y: float) -> list[Markup]:
+    out = [Markup('<g class="legend">')]
     for i, s in enumerate(series):
         yy = y + 16 * i
         out.append(
-            f'<rect x="{_n(x)}" y="{_n(yy - 9)}" width="10" height="10" fill="{esc(s.colour)}"/>'
-            f'<text x="{_n(x + 14)}" y="{_n(yy)}">{esc(s.name)}</text>'
+            Markup('<rect x="{}" y="{}" width="10" height="10" fill="{}"/>').format(
+                _n(x), _n(yy - 9), s.colour
+            )
+            + Markup('<text x="{}" y="{}">{}</text>').format(_n(x + 14), _n(yy), s.name)
         )
-    out.append("</g>")
+    out.append(Markup("</g>"))
     return out
 
 
-def iou_lux_svg(series: Sequence[Series], *, title: str, width: int = 720) -> str:
+def _y_grid(left: float, right: float, fy: Callable[[float], float]) -> list[Markup]:
+    """Horizontal lines and labels at 0, 20, ..., 100 %."""
+    return [
+        _LINE.format(_n(left), _n(right), _n(fy(tick)), _n(fy(tick)), "#ccc")
+        + _TEXT.format(_n(left - 6), _n(fy(tick) + 4), "end", tick)
+        for tick in range(0, 101, 20)
+    ]
+
+
+def _lux_bands(fx: Callable[[float], float], top: float, bottom: float) -> list[Markup]:
+    """The illumination levels' bands of the IoU-lux chart, named above it."""
+    out = []
+    for name, lo, hi in _BANDS:
+        x0, x1 = fx(lo), fx(hi)
+        out.append(
+            Markup(
+                '<rect class="band" data-level="{}" x="{}" y="{}" width="{}" height="{}" '
+                'fill="{}"/>'
+            ).format(name, _n(x0), _n(top), _n(x1 - x0), _n(bottom - top), _BAND_FILL[name])
+            + _TEXT.format(_n((x0 + x1) / 2), _n(top - 8), "middle", name)
+        )
+    return out
+
+
+def _lux_ticks(fx: Callable[[float], float], bottom: float) -> list[Markup]:
+    """A tick and label per decade of lux under the IoU-lux chart."""
+    out = []
+    for exp in range(-1, 6):
+        x = fx(10.0**exp)
+        label = f"{10.0**exp:g}" if exp < 4 else f"1e{exp}"
+        out.append(
+            _LINE.format(_n(x), _n(x), _n(bottom), _n(bottom + 4), "#333")
+            + _TEXT.format(_n(x), _n(bottom + 16), "middle", label)
+        )
+    return out
+
+
+def iou_lux_svg(series: Sequence[Series], *, title: str, width: int = 720) -> Markup:
     """Per-frame IoU (%) against the frame's lux (log scale), one circle per frame.
 
     Frames below 0.1 lx sit on the left edge; frames without lux or without a
@@ -97,60 +165,37 @@ def iou_lux_svg(series: Sequence[Series], *, title: str, width: int = 720) -> st
     def fy(iou: float) -> float:
         return bottom - iou / 100.0 * (bottom - top)
 
-    out = [
-        f'<svg xmlns="http://www.w3.org/2000/svg" id="iou-lux" class="chart" role="img" '
-        f'aria-labelledby="iou-lux-title" viewBox="0 0 {width} {height}" width="{width}" '
-        f'height="{height}" font-family="sans-serif" font-size="12">',
-        f'<title id="iou-lux-title">{esc(title)}</title>',
-    ]
-    for name, lo, hi in _BANDS:
-        x0, x1 = fx(lo), fx(hi)
-        out.append(
-            f'<rect class="band" data-level="{name}" x="{_n(x0)}" y="{_n(top)}" '
-            f'width="{_n(x1 - x0)}" height="{_n(bottom - top)}" fill="{_BAND_FILL[name]}"/>'
-            f'<text x="{_n((x0 + x1) / 2)}" y="{_n(top - 8)}" text-anchor="middle">{name}</text>'
-        )
-    for tick in range(0, 101, 20):
-        y = fy(tick)
-        out.append(
-            f'<line x1="{_n(left)}" x2="{_n(right)}" y1="{_n(y)}" y2="{_n(y)}" stroke="#ccc"/>'
-            f'<text x="{_n(left - 6)}" y="{_n(y + 4)}" text-anchor="end">{tick}</text>'
-        )
-    for exp in range(-1, 6):
-        x = fx(10.0**exp)
-        label = f"{10.0**exp:g}" if exp < 4 else f"1e{exp}"
-        out.append(
-            f'<line x1="{_n(x)}" x2="{_n(x)}" y1="{_n(bottom)}" y2="{_n(bottom + 4)}" '
-            f'stroke="#333"/><text x="{_n(x)}" y="{_n(bottom + 16)}" '
-            f'text-anchor="middle">{label}</text>'
-        )
+    out = [_OPEN.format(id="iou-lux", w=width, h=height, title=title)]
+    out += _lux_bands(fx, top, bottom)
+    out += _y_grid(left, right, fy)
+    out += _lux_ticks(fx, bottom)
     out.append(
-        f'<line x1="{_n(left)}" x2="{_n(right)}" y1="{_n(bottom)}" y2="{_n(bottom)}" '
-        'stroke="#333"/>'
-        f'<text x="{_n((left + right) / 2)}" y="{_n(bottom + 32)}" text-anchor="middle">'
-        "illuminance (lux, log scale)</text>"
-        f'<text transform="translate(14 {_n((top + bottom) / 2)}) rotate(-90)" '
-        'text-anchor="middle">IoU per frame (%)</text>'
+        _LINE.format(_n(left), _n(right), _n(bottom), _n(bottom), "#333")
+        + _TEXT.format(
+            _n((left + right) / 2), _n(bottom + 32), "middle", "illuminance (lux, log scale)"
+        )
+        + _Y_LABEL.format(_n((top + bottom) / 2), "IoU per frame (%)")
+    )
+    mark = Markup(
+        '<circle class="mark" data-result="{}" data-lux="{!r}" data-iou="{!r}" cx="{}" cy="{}" '
+        'r="3.5" fill="{}" fill-opacity="0.75"><title>{}: {}, {:.1f} lx, IoU {:.2f} %</title>'
+        "</circle>"
     )
     for s in series:
-        out.append(f'<g class="series" data-result="{esc(s.key)}">')
-        for lux, iou, label in s.points:
-            out.append(
-                f'<circle class="mark" data-result="{esc(s.key)}" data-lux="{lux!r}" '
-                f'data-iou="{iou!r}" cx="{_n(fx(lux))}" cy="{_n(fy(iou))}" r="3.5" '
-                f'fill="{esc(s.colour)}" fill-opacity="0.75">'
-                f"<title>{esc(s.name)}: {esc(label)}, {lux:.1f} lx, IoU {iou:.2f} %</title>"
-                "</circle>"
-            )
-        out.append("</g>")
+        out.append(Markup('<g class="series" data-result="{}">').format(s.key))
+        out += [
+            mark.format(s.key, lux, iou, _n(fx(lux)), _n(fy(iou)), s.colour, s.name, label, lux, iou)
+            for lux, iou, label in s.points
+        ]
+        out.append(Markup("</g>"))
     out += _legend(series, left, bottom + 56)
-    out.append("</svg>")
-    return "\n".join(out)
+    out.append(Markup("</svg>"))
+    return Markup("\n").join(out)
 
 
 def level_bars_svg(
     series: Sequence[Series], levels: Sequence[str], *, title: str, width: int = 720
-) -> str:
+) -> Markup:
     """Pooled IoU (%) per illumination level, one bar per submission and level."""
     left, right, top, bottom = 56.0, width - 16.0, 16.0, 240.0
     height = int(bottom + 40 + 16 * len(series))
@@ -160,41 +205,30 @@ def level_bars_svg(
     def fy(iou: float) -> float:
         return bottom - iou / 100.0 * (bottom - top)
 
-    out = [
-        f'<svg xmlns="http://www.w3.org/2000/svg" id="level-bars" class="chart" role="img" '
-        f'aria-labelledby="level-bars-title" viewBox="0 0 {width} {height}" width="{width}" '
-        f'height="{height}" font-family="sans-serif" font-size="12">',
-        f'<title id="level-bars-title">{esc(title)}</title>',
-    ]
-    for tick in range(0, 101, 20):
-        y = fy(tick)
-        out.append(
-            f'<line x1="{_n(left)}" x2="{_n(right)}" y1="{_n(y)}" y2="{_n(y)}" stroke="#ccc"/>'
-            f'<text x="{_n(left - 6)}" y="{_n(y + 4)}" text-anchor="end">{tick}</text>'
-        )
+    bar = Markup(
+        '<rect class="bar" data-result="{}" data-level="{}" data-value="{!r}" x="{}" y="{}" '
+        'width="{}" height="{}" fill="{}"><title>{}, {}: IoU {:.2f} %</title></rect>'
+    )
+    out = [_OPEN.format(id="level-bars", w=width, h=height, title=title)]
+    out += _y_grid(left, right, fy)
     for g, level in enumerate(levels):
         x0 = left + g * group_w + (group_w - bar_w * len(series)) / 2
-        out.append(
-            f'<text x="{_n(left + (g + 0.5) * group_w)}" y="{_n(bottom + 16)}" '
-            f'text-anchor="middle">{esc(level)}</text>'
-        )
+        out.append(_TEXT.format(_n(left + (g + 0.5) * group_w), _n(bottom + 16), "middle", level))
         for i, s in enumerate(series):
             value = (s.levels or {}).get(level, math.nan)
             if math.isnan(value):
                 continue
             x, y = x0 + i * bar_w, fy(value)
             out.append(
-                f'<rect class="bar" data-result="{esc(s.key)}" data-level="{esc(level)}" '
-                f'data-value="{value!r}" x="{_n(x)}" y="{_n(y)}" width="{_n(bar_w - 2)}" '
-                f'height="{_n(bottom - y)}" fill="{esc(s.colour)}">'
-                f"<title>{esc(s.name)}, {esc(level)}: IoU {value:.2f} %</title></rect>"
+                bar.format(
+                    s.key, level, value, _n(x), _n(y), _n(bar_w - 2), _n(bottom - y), s.colour,
+                    s.name, level, value,
+                )
             )
     out.append(
-        f'<line x1="{_n(left)}" x2="{_n(right)}" y1="{_n(bottom)}" y2="{_n(bottom)}" '
-        'stroke="#333"/>'
-        f'<text transform="translate(14 {_n((top + bottom) / 2)}) rotate(-90)" '
-        'text-anchor="middle">IoU, pooled (%)</text>'
+        _LINE.format(_n(left), _n(right), _n(bottom), _n(bottom), "#333")
+        + _Y_LABEL.format(_n((top + bottom) / 2), "IoU, pooled (%)")
     )
     out += _legend(series, left, bottom + 40)
-    out.append("</svg>")
-    return "\n".join(out)
+    out.append(Markup("</svg>"))
+    return Markup("\n").join(out)

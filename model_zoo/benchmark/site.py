@@ -16,34 +16,43 @@ submitted results (not the paper's rows), as in the paper. Any column sorts
 JavaScript all levels' tables are shown one after another, sorted by IoU,
 marks included; the script only sorts, switches, filters and re-marks.
 
-Everything that comes from a result (names, paths, devices, repository) is
-escaped; a Content-Security-Policy with the script's and style's hashes lets
-nothing else run and nothing load.
+The page is the autoescaped Jinja2 template ``model_zoo/templates/leaderboard.html``
+(its style and script are the ``.css`` and ``.js`` files beside it): everything
+that comes from a result (names, paths, devices, repository) is escaped by
+the template; only the SVG charts (``_svg.py``, which escapes its own text)
+go in as markup. A Content-Security-Policy with the script's and style's
+hashes lets nothing else run and nothing load.
 """
 
 from __future__ import annotations
 
 import base64
+import functools
 import hashlib
 import math
 import re
+import shlex
 import shutil
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
 
+import jinja2
 import yaml
+from markupsafe import Markup
 
+import model_zoo
+from tomd_datasets import __version__
 from tomd_datasets.dataset._repoid import is_repo_id
 from tomd_datasets.inputs import INPUT_LABELS
 
 from ..fusion import BASELINE, FUSION_LABELS
 from ._errors import SubmissionError
-from ._svg import PALETTE, Series, esc, iou_lux_svg, level_bars_svg
+from ._svg import IOU_LUX_TITLE, PALETTE, Series, frame_points, iou_lux_svg, level_bars_svg
 from .evaluate import LEVELS, PREDICTIONS_MANIFEST, RESULT_VERSION
 from .leaderboard import LEVEL_TITLES, load_results
-from .metrics import METRIC_DEFINITION, METRIC_VERSION, Confusion
+from .metrics import METRIC_DEFINITION, METRIC_VERSION
 
 __all__ = ["SITE_LEVELS", "render_site", "write_leaderboard_site"]
 
@@ -53,6 +62,7 @@ _FUSION_LABEL: Final = {**FUSION_LABELS, "unknown": "-"}
 #: Filter labels where the table's label would not say enough.
 _FILTER_LABEL: Final = {"unknown": "unknown (results submitted as masks)"}
 _PAPER_URL: Final = "https://github.com/yyyxs1125/TMOD"
+_METRICS: Final = ("accuracy", "precision", "recall", "iou", "f1")
 
 
 @dataclass
@@ -104,8 +114,6 @@ def _result_row(index: int, result: Mapping[str, Any]) -> _Row:
 
 def _paper_rows() -> list[_Row]:
     """The paper's rows, from the registry (Tables III and IV as printed)."""
-    import model_zoo
-
     rows = []
     for name in model_zoo.list_models():
         spec = model_zoo.get_model_spec(name)
@@ -158,14 +166,14 @@ def _card_href(result: Mapping[str, Any], out: Path, slug: str) -> str | None:
     return None
 
 
-# -- markup -------------------------------------------------------------------------------------
+# -- the page's model: what the template draws -------------------------------------------------
 
 
 def _fmt(x: float) -> str:
     return "-" if math.isnan(x) else f"{x:.2f}"
 
 
-def _marks(rows: Sequence[_Row], value: Any) -> dict[str, str]:
+def _marks(rows: Sequence[_Row], value: Callable[[_Row], float]) -> dict[str, str]:
     """Row key → 'best' / 'second' among the submitted results (on the printed value)."""
     printed = {r.key: _fmt(value(r)) for r in rows if r.source == "result"}
     distinct = sorted({float(t) for t in printed.values() if t != "-"}, reverse=True)
@@ -188,57 +196,63 @@ class _Col:
     mark: bool = False
 
 
-def _num_cell(value: float, mark: str, col: str) -> str:
+@dataclass(frozen=True)
+class _Link:
+    cls: str  # "" for none
+    href: str
+    label: str
+
+
+@dataclass(frozen=True)
+class _Cell:
+    """One table cell: ``data-value`` sorts (absent: missing), ``data-text`` is the mark's text."""
+
+    col: str
+    text: str = "-"
+    value: str | None = None
+    data_text: str | None = None
+    mark: str = ""  # "best" | "second" | ""
+    tag: str = "td"  # "th": the row's header (the model)
+    badge: bool = False
+    links: tuple[_Link, ...] = ()
+
+
+@dataclass(frozen=True)
+class _TableRow:
+    key: str
+    source: str
+    fusion: str
+    cells: tuple[_Cell, ...]
+
+
+@dataclass(frozen=True)
+class _Table:
+    id: str
+    caption: str
+    level: str
+    cols: tuple[_Col, ...]
+    rows: tuple[_TableRow, ...]
+    sorted_by: str = "iou"
+
+
+def _num_cell(value: float, mark: str, col: str) -> _Cell:
     text = _fmt(value)
-    data = "" if math.isnan(value) else f' data-value="{value!r}"'
-    inner = (
-        f"<strong>{text}</strong>"
-        if mark == "best"
-        else f"<u>{text}</u>"
-        if mark == "second"
-        else text
-    )
-    cls = f' class="{mark}"' if mark else ""
-    return f'<td data-col="{col}"{data} data-text="{text}"{cls}>{inner}</td>'
+    return _Cell(col, text, None if math.isnan(value) else repr(value), text, mark)
 
 
-def _name_cell(row: _Row, tag: str) -> str:
-    badge = ' <span class="badge">paper</span>' if row.source == "paper" else ""
-    scope = ' scope="row"' if tag == "th" else ""
-    return (
-        f'<{tag}{scope} data-col="model" data-value="{esc(row.name.lower())}">'
-        f"{esc(row.name)}{badge}</{tag}>"
-    )
-
-
-def _links_cell(row: _Row) -> str:
+def _links(row: _Row) -> tuple[_Link, ...]:
     links = []
     if row.result_href:
-        links.append(f'<a class="result-link" href="{esc(row.result_href)}">result</a>')
+        links.append(_Link("result-link", row.result_href, "result"))
     if row.card_href:
-        links.append(f'<a class="card-link" href="{esc(row.card_href)}">model card</a>')
+        links.append(_Link("card-link", row.card_href, "model card"))
     if row.source == "paper":
-        links.append(f'<a href="{esc(_PAPER_URL)}">paper</a>')
-    return f'<td data-col="links">{" · ".join(links) or "-"}</td>'
+        links.append(_Link("", _PAPER_URL, "paper"))
+    return tuple(links)
 
 
-def _header(cols: Sequence[_Col], sorted_by: str) -> str:
-    cells = []
-    for c in cols:
-        if c.key == "links":
-            cells.append('<th scope="col">Files</th>')
-            continue
-        sort = ' aria-sort="descending"' if c.key == sorted_by else ""
-        mark = ' data-mark="1"' if c.mark else ""
-        cells.append(
-            f'<th scope="col" data-col="{c.key}" data-type="{c.kind}"{mark}{sort}>'
-            f'<button type="button">{esc(c.title)}</button></th>'
-        )
-    return "<thead><tr>" + "".join(cells) + "</tr></thead>"
-
-
-def _text_cell(text: str, col: str) -> str:
-    return f'<td data-col="{col}" data-value="{esc(text.lower())}">{esc(text)}</td>'
+def _text_cell(text: str, col: str) -> _Cell:
+    return _Cell(col, text, text.lower())
 
 
 def _by_iou(rows: Sequence[_Row], level: str) -> list[_Row]:
@@ -275,11 +289,11 @@ _T4_COLS: Final = (
 )
 
 
-def _cell(row: _Row, col: _Col, level: str, marks: Mapping[str, Mapping[str, str]]) -> str:
+def _cell(row: _Row, col: _Col, level: str, marks: Mapping[str, Mapping[str, str]]) -> _Cell:
     if col.key == "model":
-        return _name_cell(row, "th")
+        return _Cell("model", row.name, row.name.lower(), tag="th", badge=row.source == "paper")
     if col.key == "links":
-        return _links_cell(row)
+        return _Cell("links", links=_links(row))
     if col.key == "fusion":
         return _text_cell(_FUSION_LABEL[row.fusion], "fusion")
     if col.key in ("input1", "input2", "device"):
@@ -288,251 +302,118 @@ def _cell(row: _Row, col: _Col, level: str, marks: Mapping[str, Mapping[str, str
         return _num_cell(row.fps, "", "fps")
     if col.key == "frames":
         n = row.frames.get(level)
-        if n is None:
-            return '<td data-col="frames" data-text="-">-</td>'
-        return f'<td data-col="frames" data-value="{n}" data-text="{n}">{n}</td>'
+        return _Cell("frames", data_text="-") if n is None else _Cell("frames", str(n), str(n), str(n))
     return _num_cell(row.levels[level][col.key], marks[col.key].get(row.key, ""), col.key)
 
 
 def _table(
     table_id: str, caption: str, cols: Sequence[_Col], rows: Sequence[_Row], level: str
-) -> str:
-    ordered = _by_iou(rows, level)
+) -> _Table:
     marks = {c.key: _marks(rows, lambda r, k=c.key: r.levels[level][k]) for c in cols if c.mark}
-    body = []
-    for i, r in enumerate(ordered):
-        body.append(
-            f'<tr data-key="{esc(r.key)}" data-source="{r.source}" data-fusion="{r.fusion}" '
-            f'data-order="{i}"'
-            + (' class="paper"' if r.source == "paper" else "")
-            + ">"
-            + "".join(_cell(r, c, level, marks) for c in cols)
-            + "</tr>"
+    body = tuple(
+        _TableRow(r.key, r.source, r.fusion, tuple(_cell(r, c, level, marks) for c in cols))
+        for r in _by_iou(rows, level)
+    )
+    return _Table(table_id, caption, level, tuple(cols), body)
+
+
+def _tables(rows: Sequence[_Row], paper: Sequence[_Row], levels: Sequence[str]) -> dict[str, Any]:
+    """Table III (overall, with FPS) and one Table IV per level."""
+    t3_rows = [*rows, *(p for p in paper if not math.isnan(p.fps))]
+    table3 = _table(
+        "table3",
+        "Table III: models (overall test figures, FPS on the device named)",
+        _T3_COLS,
+        t3_rows,
+        "overall",
+    )
+    table4 = []
+    for lv in levels:
+        t4_rows = [*rows, *(p for p in paper if lv in p.levels and p.fusion != BASELINE)]
+        t4_rows = [r for r in t4_rows if lv in r.levels]
+        caption = f"Table IV {LEVEL_TITLES[lv]}"
+        table4.append(_table(f"table4-{lv}", caption, _T4_COLS, t4_rows, lv))
+    return {"table3": table3, "table4": table4}
+
+
+def _charts(
+    rows: Sequence[_Row], results: Sequence[Mapping[str, Any]], levels: Sequence[str]
+) -> dict[str, Any]:
+    """The two SVG charts (markup drawn by ``_svg``) and how many frames they draw."""
+    series = []
+    skipped = 0
+    for i, (row, r) in enumerate(zip(rows, results, strict=True)):
+        points, n_skip = frame_points(r)
+        skipped += n_skip
+        series.append(
+            Series(
+                key=row.key,
+                name=row.name,
+                colour=PALETTE[i % len(PALETTE)],
+                points=points,
+                levels={lv: row.levels[lv]["iou"] for lv in levels if lv in row.levels},
+            )
         )
-    return (
-        f'<div class="scroll"><table id="{table_id}" class="board" data-level="{level}">'
-        f"<caption>{caption}</caption>"
-        + _header(cols, "iou")
-        + "<tbody>\n"
-        + "\n".join(body)
-        + "\n</tbody></table></div>"
-    )
+    return {
+        "plot": iou_lux_svg(series, title=IOU_LUX_TITLE),
+        "bars": level_bars_svg(series, levels, title="Pooled IoU per illumination level"),
+        "n_points": sum(len(s.points) for s in series),
+        "skipped": skipped,
+    }
 
 
-def _frame_points(result: Mapping[str, Any]) -> tuple[list[tuple[float, float, str]], int]:
-    points, skipped = [], 0
-    for f in result.get("frames") or []:
-        iou = Confusion.from_dict(f["confusion"]).iou
-        if f.get("lux") is None or math.isnan(iou):
-            skipped += 1
-            continue
-        points.append((float(f["lux"]), 100.0 * iou, f"{f['sequence']}/{f['timestamp_ns']}"))
-    return points, skipped
-
-
-def _definition_list(items: Mapping[str, Any]) -> str:
-    return (
-        "<dl>" + "".join(f"<dt>{esc(k)}</dt><dd>{esc(v)}</dd>" for k, v in items.items()) + "</dl>"
-    )
-
-
-def _submit_section(ds: Mapping[str, Any], example: str | None) -> str:
-    repo = str(ds.get("repository", "DATA"))
-    config, split = str(ds.get("config")), str(ds.get("split"))
+def _dataset(ds: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """What the page's text and commands say of the dataset, and its definition list."""
     width, height = (ds.get("resolution") or ["W", "H"])[:2]
     frames = ds.get("num_examples", ds.get("frames"))
-    q = _shell_quote
-    common = f"tomd evaluate {q(repo)} --config {q(config)} --split {q(split)}"
-    commands = [
-        (
-            "A zoo model with your weights (a save_pretrained folder or a Hub id; add "
-            "--size WxH for the resolution it was trained at, --update-card to write the "
-            "metrics into the folder's model card):",
-            f"{common} --weights path/to/model --out results/my_model.json",
-        ),
-        (
-            "Any other method: a folder of predicted masks.",
-            f"{common} --predictions my_predictions --name 'my method' "
-            "--out results/my_method.json",
-        ),
-        (
-            "Check the result files and build this page:",
-            f"tomd leaderboard results/*.json --data {q(repo)} --config {q(config)} "
-            f"--split {q(split)} --html site",
-        ),
-    ]
-    cmd_html = "".join(
-        f"<p>{esc(text)}</p><pre><code>{esc(cmd)}</code></pre>" for text, cmd in commands
-    )
-    layout = (
-        "my_predictions/\n"
-        f"  {PREDICTIONS_MANIFEST}                 optional: written by --save-predictions; "
-        "names config, split, data_sha256, frames, name\n"
-        "  <sequence>/<timestamp_ns>.png    one per frame of the split\n"
-    )
-    if example:
-        layout += f"  {example}.png    (e.g.)\n"
-    rejects_eval = [
-        "a predictions folder that does not exist;",
-        f"a {PREDICTIONS_MANIFEST} for another config or split, or made on another version "
-        "of the dataset (its data_sha256);",
-        "files not named <sequence>/<timestamp_ns>.png;",
-        f"predictions for frames that are not in split {split!r} (another split's?);",
-        f"missing predictions for any of the {frames} frames;",
-        f"a mask that does not decode as a mask or is not {width}×{height} pixels.",
-    ]
-    rejects_board = [
-        f"a file that is not a TOMD result (format tomd-result), of another result version "
-        f"(this release reads {RESULT_VERSION}) or computed with another metric version "
-        f"(the board uses {METRIC_VERSION});",
-        f"a result on another split than {split!r} (wrong split);",
-        "a result on another config or another version of the dataset (data_sha256);",
-        f"a result that scored fewer or more frames than the split's {frames} (missing frames);",
-        "a figure that does not follow from its own confusion matrix (an edited file), "
-        "levels that do not add up to the overall matrix, per-frame matrices that do not "
-        "add up.",
-    ]
-    return (
-        '<section id="submit"><h2>How to submit</h2>' + cmd_html + "<h3>Predictions folder</h3>"
-        f"<pre><code>{esc(layout)}</code></pre>"
-        f"<p>Masks: single-channel PNG, 0/1 or 0/255, or the palette (traversable "
-        f"(128, 64, 128)), at the stored mask size, {esc(width)}×{esc(height)}; they are "
-        "scored as they are (no resizing).</p>"
-        "<h3>What validation rejects</h3>"
-        "<p><code>tomd evaluate --predictions</code> checks everything before it scores, "
-        "and rejects the whole submission, with the reason, for:</p><ul>"
-        + "".join(f"<li>{esc(x)}</li>" for x in rejects_eval)
-        + "</ul><p><code>tomd leaderboard</code> rejects, naming the file and the reason:</p><ul>"
-        + "".join(f"<li>{esc(x)}</li>" for x in rejects_board)
-        + "</ul></section>"
-    )
-
-
-def _shell_quote(text: str) -> str:
-    import shlex
-
-    return shlex.quote(text)
-
-
-_CSS: Final = """
-body{font-family:system-ui,sans-serif;margin:1.5rem auto;max-width:72rem;padding:0 1rem;
-color:#111;line-height:1.4}
-table.board{border-collapse:collapse;margin:0.5rem 0 1.5rem;font-variant-numeric:tabular-nums}
-caption{text-align:left;font-weight:600;padding:0.3rem 0}
-th,td{padding:0.25rem 0.6rem;border-bottom:1px solid #ddd;text-align:left;white-space:nowrap}
-.scroll{overflow-x:auto}
-td[data-value],td[data-text]{text-align:right}
-thead th{border-bottom:2px solid #333;white-space:nowrap}
-thead th button{font:inherit;font-weight:600;background:none;border:0;padding:0;cursor:pointer;
-color:inherit}
-thead th button:focus-visible{outline:2px solid #0072B2;outline-offset:2px}
-thead th[aria-sort=ascending] button::after{content:" \\25B2"}
-thead th[aria-sort=descending] button::after{content:" \\25BC"}
-tbody th{font-weight:normal}
-tr.paper{background:#f3f3f3;font-style:italic}
-.badge{font-style:normal;font-size:0.75em;background:#555;color:#fff;border-radius:0.3em;
-padding:0 0.35em;margin-left:0.3em}
-#controls{display:flex;gap:2rem;flex-wrap:wrap;margin:1rem 0}
-fieldset{border:1px solid #ccc}
-pre{background:#f5f5f5;padding:0.6rem;overflow-x:auto}
-.chart{max-width:100%;height:auto}
-dt{font-weight:600}
-dd{margin:0 0 0.4rem 1rem}
-code{font-size:0.95em}
-"""
-
-_JS: Final = """
-"use strict";
-(() => {
-  const all = (sel, root) => Array.from((root || document).querySelectorAll(sel));
-  const heads = (table) => Array.from(table.tHead.rows[0].cells);
-  const missing = (cell) => cell.dataset.value === undefined;
-  const val = (cell, kind) => (kind === "num" ? Number(cell.dataset.value) : cell.dataset.value);
-  function sortTable(table, index, dir) {
-    const kind = heads(table)[index].dataset.type;
-    const body = table.tBodies[0];
-    const rows = Array.from(body.rows);
-    const sign = dir === "ascending" ? 1 : -1;
-    rows.sort((a, b) => {
-      const ca = a.cells[index], cb = b.cells[index];
-      if (missing(ca) !== missing(cb)) return missing(ca) ? 1 : -1;
-      if (!missing(ca)) {
-        const x = val(ca, kind), y = val(cb, kind);
-        if (x < y) return -sign;
-        if (x > y) return sign;
-      }
-      return Number(a.dataset.order) - Number(b.dataset.order);
-    });
-    rows.forEach((r) => body.appendChild(r));
-    heads(table).forEach((th) => th.removeAttribute("aria-sort"));
-    heads(table)[index].setAttribute("aria-sort", dir);
-  }
-  function setMark(cell, mark) {
-    const text = cell.dataset.text;
-    cell.textContent = "";
-    cell.className = mark;
-    if (mark) {
-      const el = document.createElement(mark === "best" ? "strong" : "u");
-      el.textContent = text;
-      cell.appendChild(el);
-    } else {
-      cell.textContent = text;
+    text = {
+        "repository": str(ds.get("repository", "DATA")),
+        "config": str(ds.get("config")),
+        "split": str(ds.get("split")),
+        "frames": frames,
+        "width": width,
+        "height": height,
     }
-  }
-  function remark(table) {
-    heads(table).forEach((th, index) => {
-      if (th.dataset.mark !== "1") return;
-      const counted = Array.from(table.tBodies[0].rows).filter(
-        (r) => !r.hidden && r.dataset.source === "result" && r.cells[index].dataset.text !== "-");
-      const best = [...new Set(counted.map((r) => Number(r.cells[index].dataset.text)))]
-        .sort((a, b) => b - a);
-      for (const row of table.tBodies[0].rows) {
-        const cell = row.cells[index];
-        let mark = "";
-        if (counted.includes(row)) {
-          const v = Number(cell.dataset.text);
-          if (v === best[0]) mark = "best";
-          else if (best.length > 1 && v === best[1]) mark = "second";
-        }
-        setMark(cell, mark);
-      }
-    });
-  }
-  function applyFilter() {
-    const fusions = new Set(all("input[name=fusion]:checked").map((i) => i.value));
-    const paper = document.getElementById("show-paper").checked;
-    for (const row of all("table.board tbody tr")) {
-      row.hidden = !fusions.has(row.dataset.fusion) || (row.dataset.source === "paper" && !paper);
+    items = {
+        "repository": ds.get("repository"),
+        "format version": ds.get("format_version"),
+        "config": ds.get("config"),
+        "split": ds.get("split"),
+        "frames in the split": frames,
+        "mask resolution": "×".join(str(x) for x in ds.get("resolution") or []),
+        "data_sha256 (the dataset version)": ds.get("data_sha256"),
     }
-    all("table.board").forEach(remark);
-  }
-  function showLevel(level) {
-    for (const section of all("section.level")) section.hidden = section.dataset.level !== level;
-  }
-  for (const table of all("table.board")) {
-    heads(table).forEach((th, index) => {
-      const button = th.querySelector("button");
-      if (!button) return;
-      button.addEventListener("click", () => {
-        const now = th.getAttribute("aria-sort");
-        const first = th.dataset.type === "num" ? "descending" : "ascending";
-        const dir = now === "descending" ? "ascending" : now === "ascending" ? "descending" : first;
-        sortTable(table, index, dir);
-      });
-    });
-  }
-  for (const input of all("input[name=level]")) {
-    input.addEventListener("change", () => { if (input.checked) showLevel(input.value); });
-  }
-  for (const input of all("input[name=fusion], #show-paper")) {
-    input.addEventListener("change", applyFilter);
-  }
-  document.getElementById("controls").hidden = false;
-  const checked = document.querySelector("input[name=level]:checked");
-  showLevel(checked ? checked.value : "overall");
-  applyFilter();
-})();
-"""
+    return text, items
+
+
+def _example(results: Sequence[Mapping[str, Any]]) -> str | None:
+    """``sequence/timestamp_ns`` of the first frame any result scored (the layout's example)."""
+    for r in results:
+        if r.get("frames"):
+            f = r["frames"][0]
+            return f"{f['sequence']}/{f['timestamp_ns']}"
+    return None
+
+
+@functools.cache
+def _env() -> jinja2.Environment:
+    env = jinja2.Environment(
+        loader=jinja2.PackageLoader("model_zoo", "templates"),
+        autoescape=True,
+        undefined=jinja2.StrictUndefined,
+        keep_trailing_newline=True,
+    )
+    env.filters["shell_quote"] = shlex.quote
+    env.filters["repr"] = repr
+    return env
+
+
+def _static(name: str) -> str:
+    """A file of the templates folder, as it is (the page's style and script)."""
+    loader = _env().loader
+    assert loader is not None  # set above
+    text, _, _ = loader.get_source(_env(), name)
+    return text
 
 
 def _csp_hash(text: str) -> str:
@@ -548,28 +429,6 @@ def _fps_note(rows: Sequence[_Row]) -> str:
     where = devices[0] if len(devices) == 1 else ", ".join(devices[:-1]) + " and " + devices[-1]
     note = f"FPS was measured on {where}; FPS from different machines cannot be compared."
     return note + (" Results submitted as masks have no FPS." if untimed else "")
-
-
-def _controls(levels: Sequence[str], fusions: Sequence[str]) -> str:
-    radios = "".join(
-        f'<label><input type="radio" name="level" value="{lv}"'
-        + (" checked" if lv == "overall" else "")
-        + f"> {esc(lv)}</label> "
-        for lv in levels
-    )
-    boxes = "".join(
-        f'<label><input type="checkbox" name="fusion" value="{f}" checked> '
-        f"{esc(_FILTER_LABEL.get(f, _FUSION_LABEL[f]))}</label> "
-        for f in fusions
-    )
-    return (
-        '<div id="controls" hidden>'
-        f'<fieldset id="level-switch"><legend>Table IV: illumination level</legend>{radios}'
-        "</fieldset>"
-        f'<fieldset id="fusion-filter"><legend>Fusion setting</legend>{boxes}'
-        '<label><input type="checkbox" id="show-paper" checked> the paper\'s rows</label>'
-        "</fieldset></div>"
-    )
 
 
 def render_site(
@@ -588,117 +447,32 @@ def render_site(
     paper = _paper_rows() if paper_rows else []
     levels = [lv for lv in SITE_LEVELS if any(lv in r.levels for r in rows)]
     fusions = [f for f in _FUSION_LABEL if any(r.fusion == f for r in rows + paper)]
-    ds = results[0]["dataset"]
-
-    t3_rows = rows + [p for p in paper if not math.isnan(p.fps)]
-    table3 = _table(
-        "table3",
-        "Table III: models (overall test figures, FPS on the device named)",
-        _T3_COLS,
-        t3_rows,
-        "overall",
-    )
-    sections = []
-    for lv in levels:
-        t4_rows = rows + [p for p in paper if lv in p.levels and p.fusion != BASELINE]
-        t4_rows = [r for r in t4_rows if lv in r.levels]
-        caption = "Table IV " + esc(LEVEL_TITLES[lv])
-        sections.append(
-            f'<section class="level" data-level="{lv}" id="level-{lv}">'
-            + _table(f"table4-{lv}", caption, _T4_COLS, t4_rows, lv)
-            + "</section>"
-        )
-
-    series = []
-    skipped = 0
-    for i, (row, r) in enumerate(zip(rows, results, strict=True)):
-        points, n_skip = _frame_points(r)
-        skipped += n_skip
-        series.append(
-            Series(
-                key=row.key,
-                name=row.name,
-                colour=PALETTE[i % len(PALETTE)],
-                points=points,
-                levels={lv: row.levels[lv]["iou"] for lv in levels if lv in row.levels},
-            )
-        )
-    n_points = sum(len(s.points) for s in series)
-    plot = iou_lux_svg(series, title="IoU per frame against the frame's illuminance")
-    bars = level_bars_svg(series, levels, title="Pooled IoU per illumination level")
-    example = None
-    for r in results:
-        if r.get("frames"):
-            f = r["frames"][0]
-            example = f"{f['sequence']}/{f['timestamp_ns']}"
-            break
-    dataset_items = {
-        "repository": ds.get("repository"),
-        "format version": ds.get("format_version"),
-        "config": ds.get("config"),
-        "split": ds.get("split"),
-        "frames in the split": ds.get("num_examples", ds.get("frames")),
-        "mask resolution": "×".join(str(x) for x in ds.get("resolution") or []),
-        "data_sha256 (the dataset version)": ds.get("data_sha256"),
-    }
-    metric_items = {"version": METRIC_VERSION, **METRIC_DEFINITION}
-    from tomd_datasets import __version__
-
-    style, script = _CSS, _JS
+    ds, dataset_items = _dataset(results[0]["dataset"])
+    style, script = _static("leaderboard.css"), _static("leaderboard.js")
     csp = (
         f"default-src 'none'; style-src {_csp_hash(style)}; script-src {_csp_hash(script)}; "
         "img-src data:; base-uri 'none'; form-action 'none'"
     )
-    body = f"""<header>
-<h1>{esc(title)}</h1>
-<p>Traversable-path segmentation on TOMD, split <code>{esc(ds.get("split"))}</code> of config
-<code>{esc(ds.get("config"))}</code> ({esc(ds.get("num_examples", ds.get("frames")))} frames),
-metric version {esc(METRIC_VERSION)}. {len(rows)} submitted result(s). Best of the submitted
-results in <strong>bold</strong>, second <u>underlined</u>, per column, as in the paper; rows
-marked <span class="badge">paper</span> are the figures printed in the TOMD paper (Tables III
-and IV, A100), not measured here, and are not marked. {esc(_fps_note(rows))}</p>
-</header>
-{_controls(levels, fusions)}
-<main>
-<section id="table-iii"><h2>Table III: model vs model</h2>
-{table3}
-</section>
-<section id="table-iv"><h2>Table IV: by illumination level</h2>
-{"".join(sections)}
-</section>
-<section id="figures"><h2>Figures</h2>
-<figure>{plot}<figcaption>One circle per test frame and result ({n_points} drawn; {skipped}
-without lux or without a defined IoU left out). Per-frame IoU is for looking only: the metric
-pools the pixels of all frames of a level.</figcaption></figure>
-<figure>{bars}<figcaption>The pooled IoU of each result per illumination level (the numbers of
-Table IV).</figcaption></figure>
-</section>
-<section id="metric"><h2>The metric (frozen, version {esc(METRIC_VERSION)})</h2>
-{_definition_list(metric_items)}
-</section>
-<section id="dataset"><h2>The dataset</h2>
-{_definition_list(dataset_items)}
-</section>
-{_submit_section(ds, example)}
-</main>
-<footer><p>Written by tomd-datasets {esc(__version__)} (<code>tomd leaderboard --html</code>).
-</p></footer>"""
-    return f"""<!DOCTYPE html>
-<html lang="en">
-<head>
-<meta charset="utf-8">
-<meta name="viewport" content="width=device-width, initial-scale=1">
-<meta http-equiv="Content-Security-Policy" content="{esc(csp)}">
-<link rel="icon" href="data:,">
-<title>{esc(title)}</title>
-<style>{style}</style>
-</head>
-<body>
-{body}
-<script>{script}</script>
-</body>
-</html>
-"""
+    return _env().get_template("leaderboard.html").render(
+        title=title,
+        csp=csp,
+        style=Markup(style),  # our own file, hashed into the CSP as it is
+        script=Markup(script),
+        ds=ds,
+        n_results=len(rows),
+        fps_note=_fps_note(rows),
+        levels=levels,
+        fusion_filters=[(f, _FILTER_LABEL.get(f, _FUSION_LABEL[f])) for f in fusions],
+        **_tables(rows, paper, levels),
+        **_charts(rows, results, levels),
+        metric_version=METRIC_VERSION,
+        metric_items={"version": METRIC_VERSION, **METRIC_DEFINITION},
+        dataset_items=dataset_items,
+        manifest=PREDICTIONS_MANIFEST,
+        result_version=RESULT_VERSION,
+        example=_example(results),
+        version=__version__,
+    )
 
 
 def _space_readme(title: str, results: Sequence[Mapping[str, Any]]) -> str:
