@@ -312,7 +312,7 @@ def _demo_figures(
         lux = np.asarray([np.nan if v is None else v for v in cols["lux"]], dtype=np.float64)
         series[name] = ((t - t.min()) / 1e9, lux)
     made.append(figures.lux_over_time(figdir / "lux_over_time.png", series))
-    made.append(figures.iou_vs_lux(figdir / "iou_vs_lux.png", loaded))
+    made.append(figures.iou_vs_lux(figdir / "iou_vs_lux.svg", loaded))
     # The camera model behind the synthetic images: one view under falling light, SNR vs lux.
     made.append(figures.camera_lux_views(figdir / "camera_lux_views.png", size=image_size))
     made.append(figures.camera_snr(figdir / "camera_snr.png", size=image_size))

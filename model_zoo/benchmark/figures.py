@@ -1,4 +1,4 @@
-"""Pictures of the benchmark (PNG, matplotlib with the non-interactive Agg backend).
+"""Pictures of the benchmark (PNG, matplotlib with the non-interactive Agg backend; one SVG).
 
 * :func:`prediction_overlays`: frames × models, ground truth green and prediction
   red (overlap yellow), as the paper's figure of trail predictions.
@@ -7,7 +7,8 @@
 * :func:`lux_over_time`: lux per sequence against time (log scale, 0.01 lx to
   200 klx), with the low / medium / high bands shaded and their edges dashed.
 * :func:`iou_vs_lux`: per-frame IoU against the frame's lux for each submission
-  (per-frame values are for looking only; the metric pools pixels).
+  (per-frame values are for looking only; the metric pools pixels): the
+  leaderboard page's SVG chart, as a file.
 * :func:`camera_lux_views`: one synthetic view at 5, 50, 500, 5 000 and 50 000 lx
   through the ZED X camera model (exposure, gain, noise, ISP, blur, glare).
 * :func:`camera_snr`: the camera model's image SNR against lux (grey card), as
@@ -16,12 +17,11 @@
 matplotlib is imported when a function is called, never at import time.
 
 Raises (every function): BenchmarkError when matplotlib is missing (with the
-install hint) or the inputs have the wrong shape.
+install hint) or the inputs have the wrong shape (or name).
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -35,7 +35,7 @@ from tomd_datasets.synth._camera import flat_patch_snr
 from tomd_datasets.synth.world import ZED_X, SynthConfig, sequence_world
 
 from ._errors import BenchmarkError
-from .metrics import Confusion
+from ._svg import IOU_LUX_TITLE, PALETTE, Series, frame_points, iou_lux_svg
 
 __all__ = [
     "GT_RGB",
@@ -243,34 +243,35 @@ def lux_over_time(
 
 
 def iou_vs_lux(path: str | Path, results: Sequence[Mapping[str, Any]]) -> Path:
-    """Per-frame IoU (%) against lux, one marker style per submission.
+    """Per-frame IoU (%) against lux, one colour per submission, as an SVG file.
+
+    The leaderboard page's chart (:func:`~model_zoo.benchmark._svg.iou_lux_svg`,
+    one drawing for both), standalone. Per-frame values are for looking only:
+    the metric pools pixels.
 
     Args:
-        path: PNG to write.
+        path: the ``.svg`` file to write.
         results: result dicts with their ``frames`` records.
+
+    Raises:
+        BenchmarkError: ``path`` is not an ``.svg`` file.
     """
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    for edge in (_LOW, _HIGH):
-        ax.axvline(edge, color="grey", lw=0.8, ls="--")
-    for i, r in enumerate(results):
-        lux, iou = [], []
-        for f in r.get("frames") or []:
-            frame_iou = Confusion.from_dict(f["confusion"]).iou
-            if f.get("lux") is None or math.isnan(frame_iou):
-                continue
-            lux.append(max(float(f["lux"]), 1e-2))
-            iou.append(100.0 * frame_iou)
-        name = r.get("submission", {}).get("name", f"result {i}")
-        ax.scatter(lux, iou, s=14, alpha=0.7, marker="os^Dv"[i % 5], label=name)
-    ax.set_xscale("log")
-    ax.set_xlabel("illuminance (lx)")
-    ax.set_ylabel("per-frame IoU (%)")
-    ax.legend(fontsize=7)
-    ax.set_title(
-        f"IoU against lux (dashed: {format_lux(_LOW)} lx and {_HIGH / 1000:g} klx)", fontsize=9
-    )
-    return _save(fig, path)
+    p = Path(path)
+    if p.suffix.lower() != ".svg":
+        raise BenchmarkError(f"{p}: the IoU-lux chart is an SVG drawing; name the file .svg")
+    series = [
+        Series(
+            key=f"r{i}",
+            name=str((r.get("submission") or {}).get("name", f"result {i}")),
+            colour=PALETTE[i % len(PALETTE)],
+            points=frame_points(r)[0],
+        )
+        for i, r in enumerate(results)
+    ]
+    svg = iou_lux_svg(series, title=IOU_LUX_TITLE)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(f'<?xml version="1.0" encoding="UTF-8"?>\n{svg}\n', encoding="utf-8")
+    return p
 
 
 def camera_lux_views(

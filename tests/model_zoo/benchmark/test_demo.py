@@ -55,7 +55,7 @@ def test_demo_small(tmp_path, capsys):
         "predictions.png",
         "lidar_on_image.png",
         "lux_over_time.png",
-        "iou_vs_lux.png",
+        "iou_vs_lux.svg",
         "camera_lux_views.png",
         "camera_snr.png",
     }

@@ -84,21 +84,55 @@ def test_pngs_are_written(tmp_path):
         figures.lux_over_time(
             tmp_path / "x.png", {"seq": (np.arange(5.0), [40, 50, 3000, 9e4, 8e4])}
         ),
-        figures.iou_vs_lux(
-            tmp_path / "i.png",
-            [
-                {
-                    "submission": {"name": "m"},
-                    "frames": [{"lux": 40.0, "confusion": {"tp": 5, "fp": 1, "fn": 1, "tn": 9}}],
-                }
-            ],
-        ),
     ]
     for path in made:
         img = _read(path)  # decodes, and is a drawing, not a blank canvas
         assert img.shape[0] > 50
         assert img.shape[1] > 50
         assert img.std() > 10
+
+
+def _frame(seq, t, lux, tp, fp, fn):
+    return {
+        "sequence": seq,
+        "timestamp_ns": t,
+        "lux": lux,
+        "confusion": {"tp": tp, "fp": fp, "fn": fn, "tn": 9},
+    }
+
+
+def test_iou_vs_lux_is_the_pages_chart_as_a_file(tmp_path):
+    """One drawing for the page and the file: a circle per frame with a defined IoU and lux."""
+    import xml.etree.ElementTree as ET
+
+    from model_zoo.benchmark import Confusion
+    from model_zoo.benchmark._svg import frame_points
+
+    results = [
+        {
+            "submission": {"name": "m & <n>"},
+            "frames": [
+                _frame("s", 1, 40.0, 5, 1, 1),
+                _frame("s", 2, None, 5, 1, 1),  # no lux: not drawn
+                _frame("s", 3, 5e4, 0, 0, 0),  # no traversable pixel: IoU undefined
+            ],
+        },
+        {"submission": {"name": "k"}, "frames": [_frame("t", 4, 0.01, 3, 0, 1)]},
+    ]
+    path = figures.iou_vs_lux(tmp_path / "i.svg", results)
+    root = ET.parse(path).getroot()  # a well-formed standalone SVG document
+    ns = {"svg": "http://www.w3.org/2000/svg"}
+    marks = root.findall(".//svg:circle[@class='mark']", ns)
+    got = sorted((m.get("data-result"), float(m.get("data-lux")), float(m.get("data-iou"))) for m in marks)
+    want = sorted(
+        (f"r{i}", lux, iou) for i, r in enumerate(results) for lux, iou, _ in frame_points(r)[0]
+    )
+    assert got == want == [("r0", 40.0, 100 * Confusion(5, 1, 1, 9).iou), ("r1", 0.01, 75.0)]
+    assert frame_points(results[0])[1] == 2
+    legend = [t.text for t in root.findall(".//svg:g[@class='legend']/svg:text", ns)]
+    assert legend == ["m & <n>", "k"]  # escaped in the file, read back as written
+    with pytest.raises(BenchmarkError, match=r"\.svg"):
+        figures.iou_vs_lux(tmp_path / "i.png", results)
 
 
 def test_lux_over_time_draws_each_sequence_down_to_sub_lux_light(tmp_path, monkeypatch):
