@@ -111,7 +111,13 @@ def _normalisation_notes(model: CardModel) -> list[str]:
 
 def _inputs_table(model: CardModel) -> str:
     rows = [
-        [f"`{key}`", INPUTS[key].shape, INPUTS[key].dtype, INPUTS[key].units, INPUTS[key].description]
+        [
+            f"`{key}`",
+            INPUTS[key].shape,
+            INPUTS[key].dtype,
+            INPUTS[key].units,
+            INPUTS[key].description,
+        ]
         for key in model.required_inputs
     ]
     return markdown_table(["key", "shape", "dtype", "units", "content"], rows)

@@ -177,14 +177,23 @@ def iou_lux_svg(series: Sequence[Series], *, title: str, width: int = 720) -> Ma
         + _Y_LABEL.format(_n((top + bottom) / 2), "IoU per frame (%)")
     )
     mark = Markup(
-        '<circle class="mark" data-result="{}" data-lux="{!r}" data-iou="{!r}" cx="{}" cy="{}" '
-        'r="3.5" fill="{}" fill-opacity="0.75"><title>{}: {}, {:.1f} lx, IoU {:.2f} %</title>'
-        "</circle>"
+        '<circle class="mark" data-result="{key}" data-lux="{lux!r}" data-iou="{iou!r}" '
+        'cx="{x}" cy="{y}" r="3.5" fill="{colour}" fill-opacity="0.75">'
+        "<title>{name}: {label}, {lux:.1f} lx, IoU {iou:.2f} %</title></circle>"
     )
     for s in series:
         out.append(Markup('<g class="series" data-result="{}">').format(s.key))
         out += [
-            mark.format(s.key, lux, iou, _n(fx(lux)), _n(fy(iou)), s.colour, s.name, label, lux, iou)
+            mark.format(
+                key=s.key,
+                lux=lux,
+                iou=iou,
+                x=_n(fx(lux)),
+                y=_n(fy(iou)),
+                colour=s.colour,
+                name=s.name,
+                label=label,
+            )
             for lux, iou, label in s.points
         ]
         out.append(Markup("</g>"))
@@ -206,8 +215,9 @@ def level_bars_svg(
         return bottom - iou / 100.0 * (bottom - top)
 
     bar = Markup(
-        '<rect class="bar" data-result="{}" data-level="{}" data-value="{!r}" x="{}" y="{}" '
-        'width="{}" height="{}" fill="{}"><title>{}, {}: IoU {:.2f} %</title></rect>'
+        '<rect class="bar" data-result="{key}" data-level="{level}" data-value="{v!r}" x="{x}" '
+        'y="{y}" width="{w}" height="{h}" fill="{colour}"><title>{name}, {level}: IoU {v:.2f} %'
+        "</title></rect>"
     )
     out = [_OPEN.format(id="level-bars", w=width, h=height, title=title)]
     out += _y_grid(left, right, fy)
@@ -221,8 +231,15 @@ def level_bars_svg(
             x, y = x0 + i * bar_w, fy(value)
             out.append(
                 bar.format(
-                    s.key, level, value, _n(x), _n(y), _n(bar_w - 2), _n(bottom - y), s.colour,
-                    s.name, level, value,
+                    key=s.key,
+                    level=level,
+                    v=value,
+                    x=_n(x),
+                    y=_n(y),
+                    w=_n(bar_w - 2),
+                    h=_n(bottom - y),
+                    colour=s.colour,
+                    name=s.name,
                 )
             )
     out.append(

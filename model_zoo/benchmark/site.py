@@ -302,7 +302,9 @@ def _cell(row: _Row, col: _Col, level: str, marks: Mapping[str, Mapping[str, str
         return _num_cell(row.fps, "", "fps")
     if col.key == "frames":
         n = row.frames.get(level)
-        return _Cell("frames", data_text="-") if n is None else _Cell("frames", str(n), str(n), str(n))
+        if n is None:
+            return _Cell("frames", data_text="-")
+        return _Cell("frames", str(n), str(n), str(n))
     return _num_cell(row.levels[level][col.key], marks[col.key].get(row.key, ""), col.key)
 
 
@@ -453,7 +455,8 @@ def render_site(
         f"default-src 'none'; style-src {_csp_hash(style)}; script-src {_csp_hash(script)}; "
         "img-src data:; base-uri 'none'; form-action 'none'"
     )
-    return _env().get_template("leaderboard.html").render(
+    page = _env().get_template("leaderboard.html")
+    return page.render(
         title=title,
         csp=csp,
         style=Markup(style),  # our own file, hashed into the CSP as it is

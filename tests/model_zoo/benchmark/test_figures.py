@@ -123,7 +123,9 @@ def test_iou_vs_lux_is_the_pages_chart_as_a_file(tmp_path):
     root = ET.parse(path).getroot()  # a well-formed standalone SVG document
     ns = {"svg": "http://www.w3.org/2000/svg"}
     marks = root.findall(".//svg:circle[@class='mark']", ns)
-    got = sorted((m.get("data-result"), float(m.get("data-lux")), float(m.get("data-iou"))) for m in marks)
+    got = sorted(
+        (m.get("data-result"), float(m.get("data-lux")), float(m.get("data-iou"))) for m in marks
+    )
     want = sorted(
         (f"r{i}", lux, iou) for i, r in enumerate(results) for lux, iou, _ in frame_points(r)[0]
     )
