@@ -33,6 +33,13 @@ def test_data_files_ship():
     assert (ROOT / "tomd_datasets" / "data" / "topics.toml").is_file()
     assert cfg["tomd_datasets.data"] == ["*"]
     assert {"*.md", "*.yaml"} <= set(cfg["tomd_datasets.loading_script"])
+    # the page's and the model card's templates: every file is matched by a pattern
+    patterns = cfg["model_zoo.templates"]
+    templates = sorted(p.name for p in (ROOT / "model_zoo" / "templates").iterdir())
+    assert {"leaderboard.html", "leaderboard.css", "leaderboard.js", "model_card.md"} <= set(
+        templates
+    )
+    assert [f for f in templates if not any(Path(f).match(pat) for pat in patterns)] == []
 
 
 def test_loading_script_is_declarative():
@@ -47,7 +54,7 @@ def test_loading_script_is_declarative():
 
 
 def test_wheel_ships_the_loading_script(tmp_path):
-    """A built wheel carries the templates as files (the link is followed)."""
+    """A built wheel carries the templates as files (the link is followed), the zoo's too."""
     import shutil
     import subprocess
     import sys
@@ -76,6 +83,8 @@ def test_wheel_ships_the_loading_script(tmp_path):
         for f in ("README.md", "card_metadata.yaml", "card_template.md"):
             assert f"tomd_datasets/loading_script/{f}" in names
         body = z.read("tomd_datasets/loading_script/card_template.md")
+        for f in sorted((ROOT / "model_zoo" / "templates").iterdir()):
+            assert z.read(f"model_zoo/templates/{f.name}") == f.read_bytes()
     assert body == (ROOT / "loading_script" / "card_template.md").read_bytes()
 
 

@@ -33,7 +33,7 @@ import math
 import re
 import shlex
 import shutil
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
@@ -173,9 +173,9 @@ def _fmt(x: float) -> str:
     return "-" if math.isnan(x) else f"{x:.2f}"
 
 
-def _marks(rows: Sequence[_Row], value: Callable[[_Row], float]) -> dict[str, str]:
+def _marks(rows: Sequence[_Row], level: str, metric: str) -> dict[str, str]:
     """Row key → 'best' / 'second' among the submitted results (on the printed value)."""
-    printed = {r.key: _fmt(value(r)) for r in rows if r.source == "result"}
+    printed = {r.key: _fmt(r.levels[level][metric]) for r in rows if r.source == "result"}
     distinct = sorted({float(t) for t in printed.values() if t != "-"}, reverse=True)
     out = {}
     for key, text in printed.items():
@@ -311,7 +311,7 @@ def _cell(row: _Row, col: _Col, level: str, marks: Mapping[str, Mapping[str, str
 def _table(
     table_id: str, caption: str, cols: Sequence[_Col], rows: Sequence[_Row], level: str
 ) -> _Table:
-    marks = {c.key: _marks(rows, lambda r, k=c.key: r.levels[level][k]) for c in cols if c.mark}
+    marks = {c.key: _marks(rows, level, c.key) for c in cols if c.mark}
     body = tuple(
         _TableRow(r.key, r.source, r.fusion, tuple(_cell(r, c, level, marks) for c in cols))
         for r in _by_iou(rows, level)

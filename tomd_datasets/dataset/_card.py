@@ -62,7 +62,7 @@ def card_from_template(
     template: Path,
     *,
     error: type[Exception] = DatasetError,
-    **values: object,
+    **values: Any,
 ) -> CardT:
     """``card_cls.from_template(data, template_path=template, **values)``, names checked first.
 
