@@ -313,3 +313,26 @@ def test_fps_and_the_masks_filter_are_said_in_words(site, site_results, tmp_path
     text = _prose(masks_only.read_text(encoding="utf-8"))
     assert "No FPS here: every result was submitted as masks, not as a model to time." in text
     assert "FPS was measured" not in text
+
+
+def test_dataset_text_is_escaped_in_commands_and_lists(site):
+    """The template escapes every value, the dataset's too (a repository is a user's path)."""
+    import copy
+    import html
+
+    from model_zoo.benchmark.site import render_site
+
+    _, _, results = site
+    evil = "<b>my \"lab\" & 'co'</b>"
+    edited = copy.deepcopy(results)
+    for r in edited:
+        r["dataset"]["repository"] = evil
+    text = render_site(edited, paper_rows=False)
+    page = Page(text)
+    assert "b" not in [t for t, _ in page.tags]
+    commands = [html.unescape(c) for c in re.findall(r"<pre><code>(tomd [^<]+)</code></pre>", text)]
+    assert commands
+    for command in commands:
+        assert shlex.quote(evil) in command
+    shown = [html.unescape(d) for d in re.findall(r"<dd>([^<]*)</dd>", text)]
+    assert evil in shown  # the dataset list, as text
