@@ -14,6 +14,7 @@ __all__ = [
     "IntegrityError",
     "NoAnnotationsError",
     "OutputExistsError",
+    "RecordError",
     "RepoIdError",
     "RepositoryNotFoundError",
     "ShardLostError",
@@ -55,3 +56,7 @@ class ShardLostError(DatasetError, RuntimeError):
 
 class IntegrityError(DatasetError, ValueError):
     """A data file differs from the size or sha256 recorded for it (corrupt, truncated, changed)."""
+
+
+class RecordError(DatasetError, ValueError):
+    """A record (``tomd_info.json``, ``plan.json``, shard report) lacks a field or has a bad one."""

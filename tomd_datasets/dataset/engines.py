@@ -20,10 +20,14 @@ import multiprocessing
 from collections.abc import Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from pathlib import Path
-from typing import Any, Final
+from typing import TYPE_CHECKING, Any, Final
 
 from tomd_datasets.dataset._errors import ShardLostError
 from tomd_datasets.errors import ConfigError, TomdError
+
+if TYPE_CHECKING:
+    from tomd_datasets.dataset.builder import ShardSpec
+    from tomd_datasets.dataset.shard import ShardRun
 
 __all__ = ["RAY_RETRIES", "run_local", "run_ray"]
 
@@ -38,8 +42,8 @@ def _bar(total: int, enabled: bool) -> Any:
 
 
 def run_local(
-    shards: Sequence[Any], work: Path, num_proc: int, progress: bool
-) -> list[dict[str, Any]]:
+    shards: Sequence[ShardSpec], work: Path, num_proc: int, progress: bool
+) -> list[ShardRun]:
     """Run ``shards`` in this process (``num_proc`` 1) or in ``num_proc`` worker processes.
 
     Returns the shards' reports in shard order (``skipped`` marks those finished before).
@@ -50,7 +54,7 @@ def run_local(
     from tomd_datasets.dataset.shard import run_shard
 
     bar = _bar(sum(s.frames for s in shards), progress)
-    out: dict[int, dict[str, Any]] = {}
+    out: dict[int, ShardRun] = {}
     try:
         if num_proc <= 1 or len(shards) <= 1:
             for s in shards:
@@ -59,7 +63,7 @@ def run_local(
         # spawn: a forked child would inherit Arrow's and OpenCV's thread pools mid-state
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=min(num_proc, len(shards)), mp_context=ctx) as pool:
-            futures: dict[Future[dict[str, Any]], Any] = {
+            futures: dict[Future[ShardRun], ShardSpec] = {
                 pool.submit(run_shard, s, str(work)): s for s in shards
             }
             pending = set(futures)
@@ -106,12 +110,12 @@ def _unwrap_ray(err: BaseException) -> BaseException:
 
 
 def run_ray(
-    shards: Sequence[Any],
+    shards: Sequence[ShardSpec],
     work: Path,
     address: str | None,
     num_cpus: int,
     progress: bool,
-) -> list[dict[str, Any]]:
+) -> list[ShardRun]:
     """Run ``shards`` as Ray tasks (one CPU each) on the cluster at ``address``.
 
     ``work`` must be on storage every node of the cluster sees.
@@ -150,7 +154,7 @@ def run_ray(
             ray.exceptions.OutOfMemoryError,
         )
         refs = {task.remote(s, str(work)): s for s in shards}
-        out: dict[int, dict[str, Any]] = {}
+        out: dict[int, ShardRun] = {}
         pending = list(refs)
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)

@@ -18,24 +18,26 @@ byte-identical whatever engine and process count ran the shards.
 
 from __future__ import annotations
 
-import json
 import shutil
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
-from tomd_datasets._io import atomic_write_text
 from tomd_datasets.dataset import schema
 from tomd_datasets.dataset._errors import OutputExistsError
+from tomd_datasets.dataset._info import DatasetInfo
 from tomd_datasets.dataset.plan import (
-    PLAN_FILE,
     ConvertOptions,
     ConvertPlan,
     assign_by_sequence,
     assign_random,
     make_plan,
 )
+from tomd_datasets.errors import TomdError
+
+if TYPE_CHECKING:
+    from tomd_datasets.dataset.shard import ShardRun
 
 __all__ = [
     "ConvertOptions",
@@ -53,43 +55,42 @@ class ConvertResult:
 
     ``shards_run`` / ``shards_skipped``: shards built by this call, and those
     found finished by an earlier (interrupted or parallel) run. ``info`` is
-    empty after a ``--shard I/N`` run, which publishes nothing.
+    ``None`` after a ``--shard I/N`` run, which publishes nothing.
     """
 
     out: Path
-    info: dict[str, Any]
+    info: DatasetInfo | None
     up_to_date: bool = False
     shards_run: int = 0
     shards_skipped: int = 0
     published: bool = True
 
     def summary(self) -> str:
-        if not self.published:
+        if self.info is None:
             return (
                 f"ran {self.shards_run} shards ({self.shards_skipped} were already done) into "
                 f"{self.out}; publish with: tomd convert --publish {self.out}"
             )
         lines = []
-        for cfg, c in self.info["configs"].items():
-            sizes = ", ".join(f"{s} {v['num_examples']}" for s, v in c["splits"].items())
+        for cfg, c in self.info.configs.items():
+            sizes = ", ".join(f"{s} {v.num_examples}" for s, v in c.splits.items())
             lines.append(f"{cfg}: {sizes}")
-        for cfg, why in self.info.get("omitted", {}).items():
+        for cfg, why in self.info.omitted.items():
             lines.append(f"{cfg}: omitted ({why})")
-        for note in self.info.get("notes", []):
+        for note in self.info.notes:
             lines.append(f"note: {note}")
         state = "up to date" if self.up_to_date else "wrote"
         return "\n".join([*lines, f"{state} {self.out}"])
 
 
-def _read_info(out: Path) -> dict[str, Any] | None:
-    p = out / schema.INFO_FILE
-    if not p.is_file():
+def _read_info(out: Path) -> DatasetInfo | None:
+    """The ``tomd_info.json`` in ``out``; None when there is none or it is not a readable one."""
+    if not (out / schema.INFO_FILE).is_file():
         return None
     try:
-        data = json.loads(p.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError):
+        return DatasetInfo.read(out)
+    except (OSError, TomdError):
         return None
-    return data if isinstance(data, dict) else None
 
 
 def _publishing(out: Path) -> bool:
@@ -108,24 +109,24 @@ def _check_out(out: Path, fingerprint: str, opts: ConvertOptions) -> bool:
         raise OutputExistsError(f"{out}: exists and is not a folder")
     if not out.exists():
         return False
-    info = _read_info(out)
     entries = sorted(p.name for p in out.iterdir() if p.name != schema.WORK_DIR)
     if _publishing(out):
         # a conversion killed while publishing: its data/ may be old, new or absent,
         # and load_dataset refuses the folder; redo the publish
         return False
-    if info is None:
+    if not (out / schema.INFO_FILE).is_file():
         if entries:
             raise OutputExistsError(
                 f"{out}: holds files that are not a TOMD conversion ({', '.join(entries[:3])}"
                 f"{'...' if len(entries) > 3 else ''}); choose an empty or new --out"
             )
         return False
-    same = info.get("fingerprint") == fingerprint
+    info = _read_info(out)  # None: a conversion of another format (or a damaged one)
+    same = info is not None and info.fingerprint == fingerprint
     if same and (out / schema.CARD_FILE).is_file():
         return True
     if not same and not opts.overwrite:
-        names = ", ".join(s["sequence"] for s in info.get("sources", []))
+        names = ", ".join(info.sequences) if info is not None else ""
         raise OutputExistsError(
             f"{out}: holds a different TOMD conversion (of {names or 'other sources'}, "
             "or with other settings); pass --overwrite to replace it, or choose another --out"
@@ -142,14 +143,11 @@ def _prepare_work(plan: ConvertPlan, out: Path) -> Path:
             if other != work and other.name != "trash":
                 shutil.rmtree(other, ignore_errors=True)
     (work / schema.DATA_DIR).mkdir(parents=True, exist_ok=True)
-    text = json.dumps(plan.to_publish(), indent=1, sort_keys=True) + "\n"
-    p = work / PLAN_FILE
-    if not p.is_file() or p.read_text(encoding="utf-8") != text:
-        atomic_write_text(p, text)
+    plan.to_publish().write(work)
     return work
 
 
-def _run(plan: ConvertPlan, work: Path, opts: ConvertOptions) -> list[dict[str, Any]]:
+def _run(plan: ConvertPlan, work: Path, opts: ConvertOptions) -> list[ShardRun]:
     from tomd_datasets.dataset.engines import run_local, run_ray
 
     shards = plan.shards
@@ -197,10 +195,10 @@ def convert(
         return ConvertResult(out, info, up_to_date=True)
     work = _prepare_work(plan, out)
     reports = _run(plan, work, opts)
-    ran = sum(1 for r in reports if not r.get("skipped"))
+    ran = sum(1 for r in reports if not r.skipped)
     skipped = len(reports) - ran
     if opts.shard is not None:
-        return ConvertResult(out, {}, shards_run=ran, shards_skipped=skipped, published=False)
+        return ConvertResult(out, None, shards_run=ran, shards_skipped=skipped, published=False)
     info = publish(out, work, keep_work=opts.keep_work, progress=opts.progress)
     return ConvertResult(out, info, shards_run=ran, shards_skipped=skipped)
 

@@ -21,27 +21,37 @@ work folder: ``tomd convert --publish DIR`` needs nothing else.
 from __future__ import annotations
 
 import hashlib
-import itertools
 import json
-import math
 import os
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Literal
-
-import numpy as np
-import numpy.typing as npt
+from typing import TYPE_CHECKING, Any, Literal
 
 from tomd_datasets.dataset import schema
 from tomd_datasets.dataset._errors import EmptySplitError, NoAnnotationsError
+from tomd_datasets.dataset._info import SourceEntry
+from tomd_datasets.dataset._reports import PLAN_FILE, PlanRecord, PlanShard, PlanSource
+from tomd_datasets.dataset._splits import (
+    SKIP,
+    SPLIT_NAMES,
+    assign_by_sequence,
+    assign_from_ranges,
+    assign_random,
+    min_frames,
+    read_split_file,
+)
 from tomd_datasets.errors import CalibrationError, ConfigError, DatasetError, DecodeError
 from tomd_datasets.frames import FrameTolerances
 from tomd_datasets.rig import Calibration, default_calibration, load_calibration
 from tomd_datasets.sources.base import SourceSpec
 from tomd_datasets.sources.topicmap import TopicMap
 
+if TYPE_CHECKING:
+    from tomd_datasets.dataset.builder import ShardSpec
+
 __all__ = [
+    "PLAN_FILE",
     "SPLIT_NAMES",
     "ConvertOptions",
     "ConvertPlan",
@@ -53,6 +63,7 @@ __all__ = [
     "find_calibration",
     "fit_calibration",
     "make_plan",
+    "min_frames",
     "read_split_file",
 ]
 
@@ -60,8 +71,6 @@ _SEC = 1_000_000_000
 _ANNOTATION_EXT = {".png", ".bmp", ".tif", ".tiff"}
 EmptyPolicy = Literal["error", "omit"]
 Engine = Literal["local", "ray"]
-#: File of the plan inside the work folder.
-PLAN_FILE = "plan.json"
 
 
 @dataclass(frozen=True)
@@ -155,165 +164,6 @@ class ConvertOptions:
             raise ConfigError(f"empty_splits must be error or omit, not {self.empty_splits!r}")
         self.tolerances.validated()
         return self
-
-
-# -- split assignment ------------------------------------------------------------------------
-
-
-def _counts(n: int, ratios: Sequence[float]) -> list[int]:
-    """Largest-remainder allocation of n items to the ratios (ties to the earlier split)."""
-    total = float(sum(ratios))
-    exact = [n * r / total for r in ratios]
-    base = [math.floor(x) for x in exact]
-    order = sorted(range(len(ratios)), key=lambda i: (-(exact[i] - base[i]), i))
-    for i in order[: n - sum(base)]:
-        base[i] += 1
-    return base
-
-
-def assign_random(n: int, ratios: Sequence[float], seed: int) -> npt.NDArray[np.int8]:
-    """Split ids (0 train, 1 validation, 2 test) of n keys taken in sorted order.
-
-    A seeded permutation of the keys; the first ``n·8/10`` (largest-remainder
-    rounding) go to train, the next ``n/10`` to validation, the rest to test.
-    """
-    counts = _counts(n, ratios)
-    perm = np.random.default_rng(seed).permutation(n)
-    out = np.empty(n, np.int8)
-    out[perm[: counts[0]]] = 0
-    out[perm[counts[0] : counts[0] + counts[1]]] = 1
-    out[perm[counts[0] + counts[1] :]] = 2
-    return out
-
-
-#: Split names of a split file, by split id; ``skip`` leaves a frame out.
-SPLIT_NAMES: tuple[str, ...] = ("train", "validation", "test", "skip")
-_SKIP = 3
-
-
-def read_split_file(path: Path) -> list[tuple[str, int, int, int]]:
-    """``(sequence, start_ns, end_ns, split id)`` ranges of a split file.
-
-    The file is CSV with the header ``sequence,start_ns,end_ns,split``: a
-    labelled frame of ``sequence`` whose annotation stamp ``t`` has
-    ``start_ns <= t < end_ns`` goes to ``split`` (``train``, ``validation``,
-    ``test``, or ``skip`` to leave it out). Raises :class:`ConfigError` naming
-    the file and line on a malformed row or overlapping ranges.
-    """
-    import csv
-
-    try:
-        text = path.read_text()
-    except OSError as err:
-        raise ConfigError(f"{path}: cannot read the split file ({err.strerror})") from err
-    rows = list(csv.reader(text.splitlines()))
-    want = ["sequence", "start_ns", "end_ns", "split"]
-    if not rows or [c.strip() for c in rows[0]] != want:
-        raise ConfigError(f"{path}: a split file starts with the header {','.join(want)}")
-    out: list[tuple[str, int, int, int]] = []
-    for line, row in enumerate(rows[1:], start=2):
-        if not row or not "".join(row).strip():
-            continue
-        try:
-            seq, a, b, name = (c.strip() for c in row)
-            start, end = int(a), int(b)
-        except ValueError:
-            raise ConfigError(
-                f"{path}:{line}: expected sequence,start_ns,end_ns,split (integers in ns), "
-                f"got {','.join(row)!r}"
-            ) from None
-        if name not in SPLIT_NAMES:
-            choices = ", ".join(SPLIT_NAMES)
-            raise ConfigError(f"{path}:{line}: split {name!r} is not one of {choices}")
-        if end <= start:
-            raise ConfigError(f"{path}:{line}: end_ns {end} is not after start_ns {start}")
-        out.append((seq, start, end, SPLIT_NAMES.index(name)))
-    ordered = sorted(out)
-    for (s1, _, e1, _), (s2, b2, _, _) in itertools.pairwise(ordered):
-        if s1 == s2 and b2 < e1:
-            raise ConfigError(f"{path}: ranges of sequence {s1!r} overlap at {b2} ns")
-    return out
-
-
-def assign_from_ranges(
-    keys: Sequence[tuple[str, int, str]], ranges: Sequence[tuple[str, int, int, int]], where: Path
-) -> npt.NDArray[np.int8]:
-    """Split ids (0/1/2, 3 = skip) of ``(sequence, stamp, path)`` keys from time ranges.
-
-    Raises :class:`EmptySplitError` when a labelled frame falls in no range
-    (named, with the count), or when train, validation or test gets no frame.
-    """
-    by_seq: dict[str, list[tuple[int, int, int]]] = {}
-    for seq, a, b, k in ranges:
-        by_seq.setdefault(seq, []).append((a, b, k))
-    out = np.full(len(keys), -1, np.int8)
-    for i, (seq, stamp, _) in enumerate(keys):
-        for a, b, k in by_seq.get(seq, ()):
-            if a <= stamp < b:
-                out[i] = k
-                break
-    missing = np.flatnonzero(out < 0)
-    if missing.size:
-        seq, stamp, path = keys[int(missing[0])]
-        raise EmptySplitError(
-            f"{where}: {missing.size} labelled frames fall in no range, the first {path} "
-            f"({seq} at {stamp} ns); cover them, or give them the split 'skip'"
-        )
-    for k in range(3):
-        if not (out == k).any():
-            raise EmptySplitError(f"{where}: no labelled frame falls in a {SPLIT_NAMES[k]} range")
-    return out
-
-
-def assign_by_sequence(
-    sizes: dict[str, int], ratios: Sequence[float], seed: int
-) -> dict[str, int] | None:
-    """Whole sequences to splits (0/1/2), each split non-empty, closest to the ratios.
-
-    Exhaustive for up to 10 sequences (3^10 assignments), greedy beyond.
-    Returns ``None`` when fewer than three sequences have frames.
-    """
-    names = [s for s in sorted(sizes) if sizes[s] > 0]
-    if len(names) < 3:
-        return None
-    order = [names[i] for i in np.random.default_rng(seed).permutation(len(names))]
-    total = float(sum(sizes[s] for s in order))
-    target = [r / float(sum(ratios)) for r in ratios]
-
-    def cost(assign: Sequence[int]) -> float:
-        got = [0.0, 0.0, 0.0]
-        for s, a in zip(order, assign, strict=True):
-            got[a] += sizes[s]
-        return sum(abs(g / total - t) for g, t in zip(got, target, strict=True))
-
-    if len(order) <= 10:
-        best: tuple[int, ...] | None = None
-        best_cost = math.inf
-        for assign in itertools.product(range(3), repeat=len(order)):
-            if len(set(assign)) < 3:
-                continue
-            c = cost(assign)
-            if c < best_cost - 1e-12:
-                best, best_cost = assign, c
-        assert best is not None
-        return dict(zip(order, best, strict=True))
-    # greedy: smallest sequences seed validation and test, then largest deficit first
-    by_size = sorted(order, key=lambda s: (-sizes[s], order.index(s)))
-    out = {by_size[-1]: 1, by_size[-2]: 2}
-    got = [0.0, float(sizes[by_size[-1]]), float(sizes[by_size[-2]])]
-    for s in by_size[:-2]:
-        k = max(range(3), key=lambda i: (target[i] * total - got[i], -i))
-        out[s] = k
-        got[k] += sizes[s]
-    return out
-
-
-def min_frames(ratios: Sequence[float]) -> int:
-    """Fewest labelled frames that leave no random split empty."""
-    n = 3
-    while min(_counts(n, ratios)) == 0:
-        n += 1
-    return n
 
 
 # -- sources ---------------------------------------------------------------------------------
@@ -463,7 +313,7 @@ class ConvertPlan:
 
     Attributes:
         sources: the sequences, in command-line order.
-        shards: the work (``ShardSpec``), numbered in order.
+        shards: the work, numbered in order.
         fingerprint: sha256 of inputs and settings; names the work folder.
         settings: the settings recorded in ``tomd_info.json``.
         by_sequence: sequence → split id for ``annotated_by_sequence``
@@ -472,7 +322,7 @@ class ConvertPlan:
     """
 
     sources: list[SourcePlan]
-    shards: list[Any]
+    shards: list[ShardSpec]
     fingerprint: str
     settings: dict[str, Any]
     by_sequence: dict[str, int] | None
@@ -482,40 +332,33 @@ class ConvertPlan:
     def work_dir(self, out: Path) -> Path:
         return out / schema.WORK_DIR / self.fingerprint[:16]
 
-    def to_publish(self) -> dict[str, Any]:
-        """The JSON-ready part the publish step reads (``plan.json``)."""
+    def to_publish(self) -> PlanRecord:
+        """The part the publish step reads (``plan.json``)."""
         opts = self.options
-        return {
-            "format_version": schema.FORMAT_VERSION,
-            "fingerprint": self.fingerprint,
-            "settings": self.settings,
-            "configs": list(opts.configs),
-            "explicit_configs": opts.explicit_configs,
-            "empty_splits": opts.empty_splits,
-            "by_sequence": self.by_sequence,
-            "omitted": self.omitted,
-            "sources": [
-                {
-                    "sequence": p.spec.name,
-                    "kind": p.spec.kind,
-                    "files": [q.name for q in p.spec.paths],
-                    "calibration": _calibration_label(p.calib_from),
-                    "image_size": list(p.image_size),
-                    "annotations": Path(p.annotations_from).name if p.annotations_from else None,
-                    "annotation_files": [str(f) for f in p.annotations],
-                }
-                for p in self.sources
-            ],
-            "shards": [
-                {
-                    "index": s.index,
-                    "sequence": s.sequence,
-                    "window": s.window,
-                    "frames": s.frames,
-                }
-                for s in self.shards
-            ],
-        }
+        return PlanRecord(
+            format_version=schema.FORMAT_VERSION,
+            fingerprint=self.fingerprint,
+            settings=self.settings,
+            configs=tuple(opts.configs),
+            explicit_configs=opts.explicit_configs,
+            empty_splits=opts.empty_splits,
+            by_sequence=self.by_sequence,
+            omitted=self.omitted,
+            sources=tuple(_planned_source(p) for p in self.sources),
+            shards=tuple(PlanShard(s.index, s.sequence, s.window, s.frames) for s in self.shards),
+        )
+
+
+def _planned_source(p: SourcePlan) -> PlanSource:
+    entry = SourceEntry(
+        sequence=p.spec.name,
+        kind=p.spec.kind,
+        files=tuple(q.name for q in p.spec.paths),
+        calibration=_calibration_label(p.calib_from),
+        image_size=p.image_size,
+        annotations=Path(p.annotations_from).name if p.annotations_from else None,
+    )
+    return PlanSource(entry, tuple(str(f) for f in p.annotations))
 
 
 def _calibration_label(calib_from: str) -> str:
@@ -606,17 +449,8 @@ def _annotation_keys(plans: Sequence[SourcePlan]) -> list[tuple[str, int, str]]:
     return sorted(keys)
 
 
-def make_plan(sources: Sequence[str | Path], opts: ConvertOptions) -> ConvertPlan:
-    """Step 1 of ``tomd convert``: sources, calibration, annotations, windows, splits.
-
-    Raises:
-        SourceError: a source is missing or damaged.
-        CalibrationError: a calibration is invalid or not for the images' size.
-        NoAnnotationsError: the annotated configs were asked for and no
-            annotation file was found.
-        EmptySplitError: too few annotation keys for every random split.
-    """
-    from tomd_datasets.dataset.builder import FrameSettings, plan_shards
+def _discover(sources: Sequence[str | Path], opts: ConvertOptions) -> list[SourceSpec]:
+    """The sources, each with a name of its own and a folder of its own."""
     from tomd_datasets.sources.base import check_unique_names, discover_sources
 
     specs = discover_sources(sources, opts.topic_map)
@@ -629,15 +463,14 @@ def make_plan(sources: Sequence[str | Path], opts: ConvertOptions) -> ConvertPla
                 f"{spec.paths[0]}: sequences {other!r} and {spec.name!r} would share the folder "
                 f"{schema.sequence_dir(spec.name)}/; rename one of them"
             )
-    from tqdm import tqdm
+    return specs
 
-    # a bag is read once for its LiDAR stamps: show it on long recordings
-    plans = [
-        _plan_source(spec, opts)
-        for spec in tqdm(specs, desc="plan", unit="sequence", disable=not opts.progress or None)
-    ]
+
+def _split_ids(
+    keys: list[tuple[str, int, str]], plans: Sequence[SourcePlan], opts: ConvertOptions
+) -> list[int]:
+    """The split id (0/1/2, :data:`SKIP`) of every annotation key, by the file or the ratios."""
     wants_labels = any(c in opts.configs for c in (schema.ANNOTATED, schema.ANNOTATED_BY_SEQUENCE))
-    keys = _annotation_keys(plans)
     if wants_labels and not keys:
         where = ", ".join(p.spec.name for p in plans)
         raise NoAnnotationsError(
@@ -646,37 +479,45 @@ def make_plan(sources: Sequence[str | Path], opts: ConvertOptions) -> ConvertPla
             "pass --annotations DIR, or --configs sequences to convert without labels"
         )
     if opts.splits is not None:
-        split_of = assign_from_ranges(keys, read_split_file(opts.splits), opts.splits)
-    else:
-        if schema.ANNOTATED in opts.configs and len(keys) < min_frames(opts.ratios):
-            raise EmptySplitError(
-                f"annotated: {len(keys)} annotation files leave a split empty at "
-                f"{':'.join(f'{r:g}' for r in opts.ratios)}; need at least "
-                f"{min_frames(opts.ratios)} labelled frames"
-            )
-        split_of = assign_random(len(keys), opts.ratios, opts.seed)
-    labels: dict[str, list[tuple[str, int]]] = {}
-    skipped: set[str] = set()
-    for (seq, _, path), k in zip(keys, split_of.tolist(), strict=True):
-        if k == _SKIP:
-            skipped.add(path)  # the split file leaves it out: its frame is unlabelled
-        else:
-            labels.setdefault(seq, []).append((path, int(k)))
-    omitted: dict[str, str] = {}
-    by_sequence: dict[str, int] | None = None
-    if schema.ANNOTATED_BY_SEQUENCE in opts.configs:
-        sizes = {p.spec.name: len(labels.get(p.spec.name, [])) for p in plans}
-        by_sequence = assign_by_sequence(sizes, opts.ratios, opts.seed)
-        if by_sequence is None:
-            why = (
-                f"needs labelled frames in at least 3 sequences, found "
-                f"{sum(1 for v in sizes.values() if v)}"
-            )
-            if opts.explicit_configs:
-                raise EmptySplitError(f"annotated_by_sequence: {why}")
-            omitted[schema.ANNOTATED_BY_SEQUENCE] = why
+        ids = assign_from_ranges(keys, read_split_file(opts.splits), opts.splits)
+        return [int(k) for k in ids.tolist()]
+    if schema.ANNOTATED in opts.configs and len(keys) < min_frames(opts.ratios):
+        raise EmptySplitError(
+            f"annotated: {len(keys)} annotation files leave a split empty at "
+            f"{':'.join(f'{r:g}' for r in opts.ratios)}; need at least "
+            f"{min_frames(opts.ratios)} labelled frames"
+        )
+    return [int(k) for k in assign_random(len(keys), opts.ratios, opts.seed).tolist()]
+
+
+def _by_sequence(
+    plans: Sequence[SourcePlan], labels: dict[str, list[tuple[str, int]]], opts: ConvertOptions
+) -> tuple[dict[str, int] | None, dict[str, str]]:
+    """``annotated_by_sequence``'s sequence → split id, or why the config is omitted."""
+    if schema.ANNOTATED_BY_SEQUENCE not in opts.configs:
+        return None, {}
+    sizes = {p.spec.name: len(labels.get(p.spec.name, [])) for p in plans}
+    by_sequence = assign_by_sequence(sizes, opts.ratios, opts.seed)
+    if by_sequence is not None:
+        return by_sequence, {}
+    found = sum(1 for v in sizes.values() if v)
+    why = f"needs labelled frames in at least 3 sequences, found {found}"
+    if opts.explicit_configs:
+        raise EmptySplitError(f"annotated_by_sequence: {why}")
+    return None, {schema.ANNOTATED_BY_SEQUENCE: why}
+
+
+def _shards(
+    plans: Sequence[SourcePlan],
+    opts: ConvertOptions,
+    labels: dict[str, list[tuple[str, int]]],
+    skipped: set[str],
+) -> list[ShardSpec]:
+    """Every source's windows as shards, numbered across the sources in order."""
+    from tomd_datasets.dataset.builder import FrameSettings, plan_shards
+
     keep: Literal["all", "annotated"] = "all" if schema.SEQUENCES in opts.configs else "annotated"
-    shards: list[Any] = []
+    shards: list[ShardSpec] = []
     for p in plans:
         settings = FrameSettings(
             calibration=p.calib.to_dict(),
@@ -687,7 +528,7 @@ def make_plan(sources: Sequence[str | Path], opts: ConvertOptions) -> ConvertPla
             pass_through=opts.pass_through,
             tolerances=opts.tolerances,
         )
-        for s in plan_shards(
+        shards += plan_shards(
             p.spec,
             p.span,
             int(opts.window_s * _SEC),
@@ -696,11 +537,40 @@ def make_plan(sources: Sequence[str | Path], opts: ConvertOptions) -> ConvertPla
             topic_map=opts.topic_map,
             lidar_stamps=p.lidar_stamps,
             labels=tuple(labels.get(p.spec.name, [])),
-        ):
-            shards.append(s)
+        )
+    return shards
+
+
+def make_plan(sources: Sequence[str | Path], opts: ConvertOptions) -> ConvertPlan:
+    """Step 1 of ``tomd convert``: sources, calibration, annotations, windows, splits.
+
+    Raises:
+        SourceError: a source is missing or damaged.
+        CalibrationError: a calibration is invalid or not for the images' size.
+        NoAnnotationsError: the annotated configs were asked for and no
+            annotation file was found.
+        EmptySplitError: too few annotation keys for every random split.
+    """
+    from tqdm import tqdm
+
+    specs = _discover(sources, opts)
+    # a bag is read once for its LiDAR stamps: show it on long recordings
+    plans = [
+        _plan_source(spec, opts)
+        for spec in tqdm(specs, desc="plan", unit="sequence", disable=not opts.progress or None)
+    ]
+    keys = _annotation_keys(plans)
+    labels: dict[str, list[tuple[str, int]]] = {}
+    skipped: set[str] = set()
+    for (seq, _, path), k in zip(keys, _split_ids(keys, plans, opts), strict=True):
+        if k == SKIP:
+            skipped.add(path)  # the split file leaves it out: its frame is unlabelled
+        else:
+            labels.setdefault(seq, []).append((path, k))
+    by_sequence, omitted = _by_sequence(plans, labels, opts)
     return ConvertPlan(
         plans,
-        shards,
+        _shards(plans, opts, labels, skipped),
         _fingerprint(plans, opts),
         _settings(opts),
         by_sequence,

@@ -29,46 +29,44 @@ order in which shards finished: the output is byte-identical.
 from __future__ import annotations
 
 import fnmatch
-import json
 import os
 import shutil
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
 
 from tomd_datasets._io import atomic_write_text
 from tomd_datasets.dataset import schema
 from tomd_datasets.dataset._errors import EmptySplitError, IntegrityError, NoAnnotationsError
+from tomd_datasets.dataset._info import (
+    Accounting,
+    AnnotationCount,
+    ConfigEntry,
+    DatasetInfo,
+    DecodeTally,
+    FileEntry,
+    PassThrough,
+    SplitEntry,
+)
 from tomd_datasets.dataset._integrity import Mismatch, Recorded, find_mismatches
-from tomd_datasets.dataset.plan import PLAN_FILE
+from tomd_datasets.dataset._reports import PLAN_FILE, PlanRecord, PlanSource, ShardRecord
 from tomd_datasets.dataset.shard import read_report, report_path, shard_files
 from tomd_datasets.errors import DatasetError, TomdError
 from tomd_datasets.frames import FrameReport
 
-if TYPE_CHECKING:
-    from tomd_datasets.dataset.builder import ShardReport
+__all__ = ["build_info", "find_work", "publish", "read_plan"]
 
-__all__ = ["find_work", "publish", "read_plan"]
+Files = Mapping[str, FileEntry]
 
 
-def read_plan(work: Path) -> dict[str, Any]:
-    """The ``plan.json`` of a work folder.
+def read_plan(work: Path) -> PlanRecord:
+    """The ``plan.json`` of a work folder (:meth:`PlanRecord.read`).
 
     Raises:
-        DatasetError: it is missing or does not parse, naming the file.
+        DatasetError: it is missing, does not parse, is of another format
+            version or has a malformed field, naming the file.
     """
-    p = work / PLAN_FILE
-    try:
-        data = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError as err:
-        raise DatasetError(f"{p}: no conversion plan (run tomd convert SOURCES first)") from err
-    except (OSError, json.JSONDecodeError) as err:
-        raise DatasetError(f"{p}: conversion plan does not parse ({err})") from err
-    if not isinstance(data, dict) or data.get("format_version") != schema.FORMAT_VERSION:
-        raise DatasetError(
-            f"{p}: plan of another format version ({data.get('format_version')!r}); "
-            "rerun tomd convert with this release"
-        )
-    return data
+    return PlanRecord.read(work)
 
 
 def find_work(out: Path) -> Path:
@@ -92,64 +90,91 @@ def find_work(out: Path) -> Path:
     return found[0]
 
 
-def _accounting(plan: dict[str, Any], reports: list[Any]) -> dict[str, Any]:
+def _annotation_count(src: PlanSource, matched: set[str]) -> AnnotationCount:
     from tomd_datasets.sources.released import parse_timestamp
 
-    out: dict[str, Any] = {}
-    for src in plan["sources"]:
-        name = src["sequence"]
+    unreadable, unmatched = [], []
+    for f in src.annotation_files:
+        if f in matched:
+            continue
+        try:
+            parse_timestamp(Path(f).stem)
+        except TomdError:
+            unreadable.append(Path(f).name)
+        else:
+            unmatched.append(Path(f).name)
+    return AnnotationCount(
+        len(src.annotation_files), len(matched), tuple(unmatched), tuple(unreadable)
+    )
+
+
+def _books(total: FrameReport, rows: int, annotations: AnnotationCount) -> Accounting:
+    return Accounting(
+        source=total.source,
+        lidar_read=total.read,
+        kept=total.kept,
+        dropped=dict(sorted(total.dropped.items())),
+        missing_optional=dict(sorted(total.missing.items())),
+        messages=dict(sorted(total.messages.items())),
+        decode_errors=tuple(total.decode_errors),
+        decodes={
+            k: DecodeTally(int(v["ok"]), int(v["failed"]), v["first"])
+            for k, v in sorted(total.decodes.items())
+        },
+        rows=rows,
+        annotations=annotations,
+    )
+
+
+def _accounting(plan: PlanRecord, reports: Sequence[ShardRecord]) -> dict[str, Accounting]:
+    out: dict[str, Accounting] = {}
+    for src in plan.sources:
+        name = src.entry.sequence
         mine = [r for r in reports if r.sequence == name]
         total = FrameReport(name)
         for r in mine:
             total = total.merge(r.frames)
         total.check()
-        matched = {m for r in mine for m in r.matched}
-        unreadable, unmatched = [], []
-        for f in src["annotation_files"]:
-            if f in matched:
-                continue
-            try:
-                parse_timestamp(Path(f).stem)
-            except TomdError:
-                unreadable.append(Path(f).name)
-            else:
-                unmatched.append(Path(f).name)
-        entry = total.to_dict()
-        entry["rows"] = sum(r.rows for r in mine)
-        entry["annotations"] = {
-            "read": len(src["annotation_files"]),
-            "matched": len(matched),
-            "unmatched": unmatched,
-            "unreadable": unreadable,
-        }
-        out[name] = entry
+        matched = {m for r in mine for m in r.matched_annotations}
+        out[name] = _books(total, sum(r.rows for r in mine), _annotation_count(src, matched))
     return out
 
 
-def _split(files: dict[str, dict[str, Any]], patterns: list[str]) -> dict[str, Any]:
+def _split(files: Files, patterns: list[str]) -> SplitEntry:
     """A split over the files matching ``patterns`` (the card's ``data_files``)."""
     mine = sorted(p for p in files if any(fnmatch.fnmatchcase(p, g) for g in patterns))
-    return {
-        "patterns": patterns,
-        "files": mine,
-        "num_examples": sum(files[p]["rows"] for p in mine),
-        "num_bytes": sum(files[p]["num_bytes"] for p in mine),
-    }
+    return SplitEntry(
+        patterns=tuple(patterns),
+        files=tuple(mine),
+        num_examples=sum(files[p].rows for p in mine),
+        num_bytes=sum(files[p].num_bytes for p in mine),
+    )
 
 
-def _nonempty(
-    files: dict[str, dict[str, Any]], candidates: list[str]
-) -> list[str]:  # patterns that match at least one file (datasets refuses empty ones)
+def _nonempty(files: Files, candidates: list[str]) -> list[str]:
+    """The patterns that match at least one file (datasets refuses empty ones)."""
     return [g for g in candidates if any(fnmatch.fnmatchcase(p, g) for p in files)]
 
 
+@dataclass
+class _Config:
+    """A config being built: its splits in card order and its notes."""
+
+    splits: dict[str, SplitEntry] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+    def entry(self, files: Files) -> ConfigEntry:
+        mine = sorted({p for s in self.splits.values() for p in s.files})
+        return ConfigEntry(
+            splits=dict(self.splits),
+            notes=tuple(self.notes),
+            download_size=sum(files[p].bytes for p in mine),
+            dataset_size=sum(files[p].num_bytes for p in mine),
+        )
+
+
 def _lux_splits(
-    config: str,
-    files: dict[str, dict[str, Any]],
-    sequences: list[str] | None,
-    policy: str,
-    splits: dict[str, Any],
-    notes: list[str],
+    config: str, files: Files, sequences: list[str] | None, policy: str, c: _Config
 ) -> None:
     """``test_low`` / ``test_medium`` / ``test_high`` of a config (and the unknown note)."""
 
@@ -162,116 +187,114 @@ def _lux_splits(
         name = schema.TEST_GROUPS[level]
         pats = _nonempty(files, globs(level))
         if pats:
-            splits[name] = _split(files, pats)
+            c.splits[name] = _split(files, pats)
             continue
         msg = f"{config}: no test frame has {level} illumination, so {name} would be empty"
         if policy == "error":
             raise EmptySplitError(msg + "; pass --empty-splits omit to leave the split out")
-        notes.append(msg + "; split omitted")
+        c.notes.append(msg + "; split omitted")
     unknown = _split(files, _nonempty(files, globs(schema.UNKNOWN_LEVEL)))
-    if unknown["num_examples"]:
-        notes.append(
-            f"{config}: {unknown['num_examples']} test frames have no lux reading: they are in "
+    if unknown.num_examples:
+        c.notes.append(
+            f"{config}: {unknown.num_examples} test frames have no lux reading: they are in "
             "test but in no test_low/medium/high split"
         )
 
 
-def _configs(
-    plan: dict[str, Any], files: dict[str, dict[str, Any]]
-) -> tuple[dict[str, Any], dict[str, str]]:
-    configs: dict[str, Any] = {}
-    omitted = dict(plan["omitted"])
-    sequences = [s["sequence"] for s in plan["sources"]]
-    wanted = plan["configs"]
-    labelled = [p for p, f in files.items() if f["group"] != schema.UNLABELLED]
+def _annotated(plan: PlanRecord, files: Files) -> _Config:
+    c = _Config()
+    for split in schema.SPLITS:
+        sp = _split(files, _nonempty(files, [schema.piece_glob(None, split)]))
+        if not sp.num_examples:
+            raise EmptySplitError(
+                f"annotated: {split} has no frame left after assembly (its labelled frames "
+                f"were dropped; see the accounting in {schema.INFO_FILE})"
+            )
+        c.splits[split] = sp
+    _lux_splits(schema.ANNOTATED, files, None, plan.empty_splits, c)
+    return c
+
+
+def _annotated_by_sequence(assign: Mapping[str, int], files: Files) -> _Config:
+    c = _Config()
+    for k, split in enumerate(schema.SPLITS):
+        members = sorted(s for s, a in assign.items() if a == k)
+        c.notes.append(f"annotated_by_sequence: {split} = {', '.join(members)}")
+        pats = _nonempty(files, [schema.piece_glob(s, r) for s in members for r in schema.SPLITS])
+        sp = _split(files, pats)
+        if not sp.num_examples:
+            raise EmptySplitError(
+                f"annotated_by_sequence: {split} ({', '.join(members)}) has no frame left "
+                f"after assembly (see the accounting in {schema.INFO_FILE})"
+            )
+        c.splits[split] = sp
+    test = sorted(s for s, a in assign.items() if a == 2)
+    # whole sequences cannot be balanced by lux: empty lux splits are omitted
+    _lux_splits(schema.ANNOTATED_BY_SEQUENCE, files, test, "omit", c)
+    return c
+
+
+def _sequences(plan: PlanRecord, files: Files) -> _Config:
+    c = _Config()
+    for src in plan.sources:
+        name = src.entry.sequence
+        pats = _nonempty(files, [schema.piece_glob(name, "")])
+        if not pats:
+            raise EmptySplitError(
+                f"sequences: {name} has no frame left after assembly, so its split would "
+                f"be empty (see the accounting in {schema.INFO_FILE} or run tomd inspect)"
+            )
+        c.splits[schema.split_name(name)] = _split(files, pats)
+    return c
+
+
+def _configs(plan: PlanRecord, files: Files) -> dict[str, ConfigEntry]:
+    wanted = plan.configs
+    labelled = [p for p, f in files.items() if f.labelled]
     if any(c in wanted for c in (schema.ANNOTATED, schema.ANNOTATED_BY_SEQUENCE)) and not labelled:
         raise NoAnnotationsError(
             "no frame matched an annotation: the annotated configs need labelled frames "
             "(annotations are named by the left image's or LiDAR's timestamp in ns); "
             "pass --annotations DIR, or --configs sequences to convert without labels"
         )
+    configs: dict[str, _Config] = {}
     if schema.ANNOTATED in wanted:
-        splits: dict[str, Any] = {}
-        notes: list[str] = []
-        for split in schema.SPLITS:
-            sp = _split(files, _nonempty(files, [schema.piece_glob(None, split)]))
-            if not sp["num_examples"]:
-                raise EmptySplitError(
-                    f"annotated: {split} has no frame left after assembly (its labelled frames "
-                    f"were dropped; see the accounting in {schema.INFO_FILE})"
-                )
-            splits[split] = sp
-        _lux_splits(schema.ANNOTATED, files, None, plan["empty_splits"], splits, notes)
-        configs[schema.ANNOTATED] = {"splits": splits, "notes": notes}
-    assign = plan["by_sequence"]
-    if schema.ANNOTATED_BY_SEQUENCE in wanted and assign is not None:
-        splits, notes = {}, []
-        for k, split in enumerate(schema.SPLITS):
-            members = sorted(s for s, a in assign.items() if a == k)
-            notes.append(f"annotated_by_sequence: {split} = {', '.join(members)}")
-            pats = _nonempty(
-                files, [schema.piece_glob(s, r) for s in members for r in schema.SPLITS]
-            )
-            sp = _split(files, pats)
-            if not sp["num_examples"]:
-                raise EmptySplitError(
-                    f"annotated_by_sequence: {split} ({', '.join(members)}) has no frame left "
-                    f"after assembly (see the accounting in {schema.INFO_FILE})"
-                )
-            splits[split] = sp
-        test = sorted(s for s, a in assign.items() if a == 2)
-        # whole sequences cannot be balanced by lux: empty lux splits are omitted
-        _lux_splits(schema.ANNOTATED_BY_SEQUENCE, files, test, "omit", splits, notes)
-        configs[schema.ANNOTATED_BY_SEQUENCE] = {"splits": splits, "notes": notes}
+        configs[schema.ANNOTATED] = _annotated(plan, files)
+    if schema.ANNOTATED_BY_SEQUENCE in wanted and plan.by_sequence is not None:
+        configs[schema.ANNOTATED_BY_SEQUENCE] = _annotated_by_sequence(plan.by_sequence, files)
     if schema.SEQUENCES in wanted:
-        splits = {}
-        for name in sequences:
-            pats = _nonempty(files, [schema.piece_glob(name, "")])
-            if not pats:
-                raise EmptySplitError(
-                    f"sequences: {name} has no frame left after assembly, so its split would "
-                    f"be empty (see the accounting in {schema.INFO_FILE} or run tomd inspect)"
-                )
-            splits[schema.split_name(name)] = _split(files, pats)
-        configs[schema.SEQUENCES] = {"splits": splits, "notes": []}
-    for c in configs.values():
-        mine = sorted({p for s in c["splits"].values() for p in s["files"]})
-        c["download_size"] = sum(files[p]["bytes"] for p in mine)
-        c["dataset_size"] = sum(files[p]["num_bytes"] for p in mine)
-    return {c: configs[c] for c in schema.CONFIGS if c in configs}, omitted
+        configs[schema.SEQUENCES] = _sequences(plan, files)
+    return {c: configs[c].entry(files) for c in schema.CONFIGS if c in configs}
 
 
-def build_info(plan: dict[str, Any], reports: list[Any], version: str) -> dict[str, Any]:
-    """``tomd_info.json`` of a finished conversion, from its plan and shard reports."""
-    files: dict[str, dict[str, Any]] = {}
-    for r in reports:
-        for piece in r.pieces:
-            entry = {k: piece[k] for k in ("sha256", "bytes", "rows", "num_bytes")}
-            entry.update(sequence=piece["sequence"], window=piece["window"], group=piece["group"])
-            files[piece["path"]] = entry
-    files = dict(sorted(files.items()))
-    configs, omitted = _configs(plan, files)
+def _pass_through(reports: Sequence[ShardRecord]) -> PassThrough:
     stored = {schema.LEFT: sum(r.rows for r in reports), schema.RIGHT: 0}
     passed = {schema.LEFT: 0, schema.RIGHT: 0}
     for r in reports:
         for col in (schema.LEFT, schema.RIGHT):
             passed[col] += int(r.pass_through.get(col, 0))
         stored[schema.RIGHT] += int(r.pass_through.get(f"{schema.RIGHT}_stored", 0))
-    sources = [{k: v for k, v in s.items() if k != "annotation_files"} for s in plan["sources"]]
-    return {
-        "format_version": schema.FORMAT_VERSION,
-        "requires": schema.REQUIRES,
-        "writer": f"tomd-datasets {version}",
-        "fingerprint": plan["fingerprint"],
-        "settings": plan["settings"],
-        "sources": sources,
-        "accounting": _accounting(plan, reports),
-        "pass_through": {"stored": stored, "passed": passed},
-        "configs": configs,
-        "default_config": schema.ANNOTATED if schema.ANNOTATED in configs else next(iter(configs)),
-        "omitted": omitted,
-        "files": files,
-    }
+    return PassThrough(stored, passed)
+
+
+def build_info(plan: PlanRecord, reports: Sequence[ShardRecord], version: str) -> DatasetInfo:
+    """``tomd_info.json`` of a finished conversion, from its plan and shard reports."""
+    files = dict(sorted((p.path, p.entry) for r in reports for p in r.pieces))
+    configs = _configs(plan, files)
+    return DatasetInfo(
+        format_version=schema.FORMAT_VERSION,
+        requires=schema.REQUIRES,
+        writer=f"tomd-datasets {version}",
+        fingerprint=plan.fingerprint,
+        settings=plan.settings,
+        sources=tuple(s.entry for s in plan.sources),
+        accounting=_accounting(plan, reports),
+        pass_through=_pass_through(reports),
+        configs=configs,
+        default_config=schema.ANNOTATED if schema.ANNOTATED in configs else next(iter(configs)),
+        omitted=dict(plan.omitted),
+        files=files,
+    )
 
 
 def _rerun(out: Path, shards: list[int], total: int) -> str:
@@ -283,27 +306,23 @@ def _rerun(out: Path, shards: list[int], total: int) -> str:
     return f"rerun those shards ({cmd} I/{total} for I in {listed})"
 
 
-def _finished(
-    out: Path, work: Path, plan: dict[str, Any]
-) -> list[tuple[ShardReport, list[Recorded]]]:
+def _finished(out: Path, work: Path, plan: PlanRecord) -> list[tuple[ShardRecord, list[Recorded]]]:
     """Every planned shard's report and files; raises unless all are there at their sizes."""
-    from tomd_datasets.dataset.builder import ShardReport
-
-    shards = [int(s["index"]) for s in plan["shards"]]
-    found: list[tuple[ShardReport, list[Recorded]]] = []
+    shards = [s.index for s in plan.shards]
+    found: list[tuple[ShardRecord, list[Recorded]]] = []
     unfinished: dict[int, str] = {}
     for i in shards:
-        data = read_report(work, i)
-        if data is None:
+        report = read_report(work, i)
+        if report is None:
             exists = report_path(work, i).exists()
             unfinished[i] = f"shard {i}'s report {'does not parse' if exists else 'is missing'}"
             continue
-        files = shard_files(work, data["pieces"])
+        files = shard_files(work, report.pieces)
         short = [m for m in find_mismatches(files, digest=False) if m.unfinished]
         if short:
             unfinished[i] = f"shard {i}'s {short[0].file.rel} {short[0].cause('its report')}"
             continue
-        found.append((ShardReport.from_dict(data), files))
+        found.append((report, files))
     if unfinished:
         first = min(unfinished)
         raise DatasetError(
@@ -315,7 +334,7 @@ def _finished(
 
 
 def _verify(
-    out: Path, shards: list[tuple[ShardReport, list[Recorded]]], total: int, progress: bool
+    out: Path, shards: list[tuple[ShardRecord, list[Recorded]]], total: int, progress: bool
 ) -> None:
     """Raise :class:`IntegrityError` unless every file has the size and sha256 of its report."""
     from tqdm import tqdm
@@ -363,7 +382,7 @@ def _move_into_place(out: Path, work: Path, rels: list[str]) -> None:
 
 def publish(
     out: Path, work: Path, *, keep_work: bool = False, progress: bool = False
-) -> dict[str, Any]:
+) -> DatasetInfo:
     """Publish the finished shards of ``work`` as the repository ``out``; returns the info.
 
     Every file is verified against its shard's report (size, then sha256)
@@ -382,14 +401,13 @@ def publish(
 
     plan = read_plan(work)
     shards = _finished(out, work, plan)
-    _verify(out, shards, len(plan["shards"]), progress)
-    reports = [r for r, _ in shards]
-    info = build_info(plan, reports, __version__)
-    card = render_card(info)
+    _verify(out, shards, len(plan.shards), progress)
+    info = build_info(plan, [r for r, _ in shards], __version__)
+    card = render_card(info.to_json())
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / schema.CARD_FILE, schema.INCOMPLETE_CARD)
-    _move_into_place(out, work, sorted(info["files"]))
-    atomic_write_text(out / schema.INFO_FILE, json.dumps(info, indent=1) + "\n")
+    _move_into_place(out, work, sorted(info.files))
+    info.write(out)
     atomic_write_text(out / schema.CARD_FILE, card)
     if not keep_work:
         shutil.rmtree(out / schema.WORK_DIR, ignore_errors=True)

@@ -26,24 +26,29 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from tomd_datasets._io import atomic_write_text
+from tomd_datasets._io import sha256_file
 from tomd_datasets.dataset import schema
+from tomd_datasets.dataset._errors import RecordError
+from tomd_datasets.dataset._info import FileEntry
 from tomd_datasets.dataset._integrity import Recorded, contained, find_mismatches
+from tomd_datasets.dataset._reports import Piece, ShardRecord
 from tomd_datasets.frames import FrameReport
 
 if TYPE_CHECKING:
     import pyarrow as pa
 
-    from tomd_datasets.dataset.builder import ShardSpec
+    from tomd_datasets.dataset.builder import ShardReport, ShardSpec
 
 __all__ = [
     "DATA_STAGE",
     "REPORTS",
     "TMP",
+    "ShardRun",
     "read_report",
     "report_path",
     "repository",
@@ -68,30 +73,15 @@ def repository(work: Path) -> Path:
     return work.parent.parent
 
 
-def read_report(work: Path, index: int) -> dict[str, Any] | None:
-    """Shard ``index``'s report as written, or None when it is absent or does not parse."""
+def read_report(work: Path, index: int) -> ShardRecord | None:
+    """Shard ``index``'s report, or None when it is absent or does not parse (unfinished)."""
     try:
-        data: object = json.loads(report_path(work, index).read_text("utf-8"))
-    except (OSError, ValueError):  # absent; or cut short by a copy between nodes
+        return ShardRecord.read(report_path(work, index))
+    except RecordError:  # absent; or cut short by a copy between nodes
         return None
-    if not isinstance(data, dict):
-        return None
-    pieces = data.get("pieces")
-    if not isinstance(pieces, list) or not all(_is_piece(p) for p in pieces):
-        return None
-    return data
 
 
-def _is_piece(p: object) -> bool:
-    return (
-        isinstance(p, dict)
-        and isinstance(p.get("path"), str)
-        and isinstance(p.get("bytes"), int)
-        and isinstance(p.get("sha256"), str)
-    )
-
-
-def shard_files(work: Path, pieces: list[dict[str, Any]]) -> list[Recorded]:
+def shard_files(work: Path, pieces: Sequence[Piece]) -> list[Recorded]:
     """A report's files as recorded, each where it is now: staged, else published, else None.
 
     Publishing moves the staged files into the repository one by one, so an
@@ -99,11 +89,10 @@ def shard_files(work: Path, pieces: list[dict[str, Any]]) -> list[Recorded]:
     """
     out = []
     for piece in pieces:
-        rel = str(piece["path"])
-        path = contained(work, rel)
+        path = contained(work, piece.path)
         if path is None or not path.is_file():
-            path = contained(repository(work), rel)
-        out.append(Recorded(rel, path, int(piece["bytes"]), str(piece["sha256"])))
+            path = contained(repository(work), piece.path)
+        out.append(Recorded(piece.path, path, piece.entry.bytes, piece.entry.sha256))
     return out
 
 
@@ -114,10 +103,10 @@ def shard_done(work: Path, index: int, *, digest: bool = False) -> bool:
     such as one whose report reached shared storage before its files did);
     ``digest`` checks the sha256 of every file too.
     """
-    data = read_report(work, index)
-    if data is None:
+    report = read_report(work, index)
+    if report is None:
         return False
-    files = shard_files(work, data["pieces"])
+    files = shard_files(work, report.pieces)
     return not find_mismatches(files, digest=digest, workers=1)
 
 
@@ -184,6 +173,15 @@ def _row_bytes(row: dict[str, Any]) -> int:
     return n
 
 
+@dataclass
+class _Written:
+    """A file of a piece as written so far: its path, rows and decoded bytes."""
+
+    path: str
+    rows: int = 0
+    num_bytes: int = 0
+
+
 class _Piece:
     """One group's open file(s) of a shard, rolling over at :data:`~.schema.SHARD_MAX_BYTES`."""
 
@@ -194,8 +192,8 @@ class _Piece:
         self.part = 0
         self.written = 0
         self.writer: Any = None
-        self.done: list[dict[str, Any]] = []
-        self.current: dict[str, Any] | None = None
+        self.done: list[_Written] = []
+        self.current: _Written | None = None
 
     def _open(self) -> None:
         import pyarrow.parquet as pq
@@ -215,14 +213,7 @@ class _Piece:
         path = self.tmp / rel
         path.parent.mkdir(parents=True, exist_ok=True)
         self.writer = pq.ParquetWriter(str(path), arrow_schema, **writer_options(arrow_schema))
-        self.current = {
-            "path": rel,
-            "sequence": self.spec.sequence,
-            "window": self.spec.window,
-            "group": self.group,
-            "rows": 0,
-            "num_bytes": 0,
-        }
+        self.current = _Written(rel)
         self.written = 0
 
     def add(self, row: dict[str, Any], nbytes: int) -> None:
@@ -240,8 +231,8 @@ class _Piece:
         assert self.current is not None
         table = pa.Table.from_pylist(self.rows, schema=self.writer.schema)
         self.writer.write_table(table, row_group_size=len(self.rows))
-        self.current["rows"] += len(self.rows)
-        self.current["num_bytes"] += self.buffered
+        self.current.rows += len(self.rows)
+        self.current.num_bytes += self.buffered
         self.written += self.buffered
         self.rows, self.buffered = [], 0
         if self.written >= schema.SHARD_MAX_BYTES:
@@ -255,6 +246,20 @@ class _Piece:
             self.done.append(self.current)
             self.writer, self.current = None, None
 
+    def record(self, written: _Written, tmp: Path) -> Piece:
+        """The report's entry of a closed file (its sha256 and size read from ``tmp``)."""
+        src = tmp / written.path
+        entry = FileEntry(
+            sha256=sha256_file(src),
+            bytes=src.stat().st_size,
+            rows=written.rows,
+            num_bytes=written.num_bytes,
+            sequence=self.spec.sequence,
+            window=self.spec.window,
+            group=self.group,
+        )
+        return Piece(written.path, entry)
+
 
 def _group(spec: ShardSpec, mask_path: Path | None, illumination: int) -> str:
     if mask_path is None:
@@ -264,10 +269,94 @@ def _group(spec: ShardSpec, mask_path: Path | None, illumination: int) -> str:
     return schema.labelled_group(split, level)
 
 
+@dataclass(frozen=True)
+class ShardRun:
+    """What :func:`run_shard` did: the shard's report, and whether it was finished before."""
+
+    report: ShardRecord
+    skipped: bool
+
+
+class _Rows:
+    """A shard's groups being written: rows buffered per group, all buffers capped together."""
+
+    def __init__(self, spec: ShardSpec, tmp: Path, base: pa.Schema) -> None:
+        self.spec, self.tmp, self.base = spec, tmp, base
+        self.pieces: dict[str, _Piece] = {}
+        self.order: list[str] = []
+        self.buffered = 0
+
+    def add(self, group: str, encoded: dict[str, Any], nbytes: int) -> None:
+        piece = self.pieces.get(group)
+        if piece is None:
+            piece = self.pieces[group] = _Piece(self.spec, group, self.tmp, self.base)
+            self.order.append(group)
+        piece.add(encoded, nbytes)
+        self.buffered += nbytes
+        if len(piece.rows) >= schema.ROW_GROUP_MAX_ROWS or (
+            piece.buffered >= schema.ROW_GROUP_MAX_BYTES
+        ):
+            self.buffered -= piece.buffered
+            piece.flush()
+        elif self.buffered >= schema.ROW_GROUP_MAX_BYTES:
+            # the buffers of all groups together are capped: flush the fullest
+            # (ties: the first opened), so memory stays flat and choices repeat
+            order = self.order
+            big = max(order, key=lambda g: (self.pieces[g].buffered, -order.index(g)))
+            self.buffered -= self.pieces[big].buffered
+            self.pieces[big].flush()
+
+    def finish(self) -> list[Piece]:
+        """Flush and close every file; their report entries, sorted by path."""
+        for g in self.order:
+            self.pieces[g].flush()
+            self.pieces[g].close()
+        out = [p.record(w, self.tmp) for g in self.order for p in [self.pieces[g]] for w in p.done]
+        return sorted(out, key=lambda piece: piece.path)
+
+    def abandon(self) -> None:
+        for p in self.pieces.values():
+            if p.writer is not None:
+                p.writer.close()
+
+
+def _build(
+    spec: ShardSpec, rep: ShardReport, rows: _Rows, tick: Callable[[int], None] | None
+) -> list[Piece]:
+    """Stream the shard's rows into their groups' files; their entries once all are closed."""
+    from tomd_datasets.dataset.builder import generate_rows, row_features
+
+    features = row_features()
+    seen = 0
+    for _key, row, mask_path in generate_rows(spec, rep):
+        group = _group(spec, mask_path, int(row[schema.ILLUMINATION]))
+        rows.add(group, features.encode_example(row), _row_bytes(row))
+        if tick is not None and rep.frames.read > seen:
+            tick(rep.frames.read - seen)
+            seen = rep.frames.read
+    pieces = rows.finish()
+    if tick is not None and rep.frames.read > seen:
+        tick(rep.frames.read - seen)
+    return pieces
+
+
+def _record(spec: ShardSpec, rep: ShardReport, pieces: list[Piece]) -> ShardRecord:
+    return ShardRecord(
+        shard=rep.shard,
+        sequence=rep.sequence,
+        window=spec.window,
+        rows=rep.rows,
+        frames=rep.frames,
+        matched_annotations=tuple(sorted(rep.matched)),
+        pieces=tuple(pieces),
+        pass_through=dict(rep.pass_through),
+    )
+
+
 def run_shard(
     spec: ShardSpec, work: str | Path, tick: Callable[[int], None] | None = None
-) -> dict[str, Any]:
-    """Build shard ``spec`` into ``work`` (once) and return its report as a dict.
+) -> ShardRun:
+    """Build shard ``spec`` into ``work`` (once); its report, and whether it was done before.
 
     A finished shard (:func:`shard_done`, sha256 included) is not redone: its
     report is returned as it is.
@@ -277,73 +366,26 @@ def run_shard(
         SourceError, CalibrationError, AnnotationError, GeometryError: bad input,
             naming the file (as :func:`~.builder.generate_rows` raises them).
     """
-    from tomd_datasets._io import sha256_file
-    from tomd_datasets.dataset.builder import ShardReport, generate_rows, row_features
+    from tomd_datasets.dataset.builder import ShardReport, row_features
 
     work = Path(work)
     done = report_path(work, spec.index)
     if shard_done(work, spec.index, digest=True):
-        data: dict[str, Any] = json.loads(done.read_text("utf-8"))
-        data["skipped"] = True
-        return data
-    features = row_features()
-    base = features.arrow_schema
+        return ShardRun(ShardRecord.read(done), skipped=True)
     (work / TMP).mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f"shard-{spec.index:05d}-", dir=work / TMP))
     rep = ShardReport(spec.index, spec.sequence, FrameReport(spec.sequence))
-    pieces: dict[str, _Piece] = {}
-    order: list[str] = []
-    buffered = 0
-    seen = 0
+    rows = _Rows(spec, tmp, row_features().arrow_schema)
     try:
-        for _key, row, mask_path in generate_rows(spec, rep):
-            group = _group(spec, mask_path, int(row[schema.ILLUMINATION]))
-            piece = pieces.get(group)
-            if piece is None:
-                piece = pieces[group] = _Piece(spec, group, tmp, base)
-                order.append(group)
-            nbytes = _row_bytes(row)
-            piece.add(features.encode_example(row), nbytes)
-            buffered += nbytes
-            if (
-                len(piece.rows) >= schema.ROW_GROUP_MAX_ROWS
-                or piece.buffered >= schema.ROW_GROUP_MAX_BYTES
-            ):
-                buffered -= piece.buffered
-                piece.flush()
-            elif buffered >= schema.ROW_GROUP_MAX_BYTES:
-                # the buffers of all groups together are capped: flush the fullest
-                # (ties: the first opened), so memory stays flat and choices repeat
-                big = max(order, key=lambda g: (pieces[g].buffered, -order.index(g)))
-                buffered -= pieces[big].buffered
-                pieces[big].flush()
-            if tick is not None and rep.frames.read > seen:
-                tick(rep.frames.read - seen)
-                seen = rep.frames.read
-        for g in order:
-            pieces[g].flush()
-            pieces[g].close()
-        if tick is not None and rep.frames.read > seen:
-            tick(rep.frames.read - seen)
-        files = sorted((f for g in order for f in pieces[g].done), key=lambda f: f["path"])
-        for f in files:
-            src = tmp / f["path"]
-            f["sha256"] = sha256_file(src)
-            f["bytes"] = src.stat().st_size
-        for f in files:
-            dst = work / f["path"]
+        pieces = _build(spec, rep, rows, tick)
+        for piece in pieces:
+            dst = work / piece.path
             dst.parent.mkdir(parents=True, exist_ok=True)
             # a rerun of a shard killed after this move writes the same bytes again
-            os.replace(tmp / f["path"], dst)
-        rep.pieces = files
-        report = rep.to_dict()
-        report["window"] = spec.window
-        done.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(done, json.dumps(report, indent=1, sort_keys=True) + "\n")
+            os.replace(tmp / piece.path, dst)
+        report = _record(spec, rep, pieces)
+        report.write(done)
     finally:
-        for p in pieces.values():
-            if p.writer is not None:
-                p.writer.close()
+        rows.abandon()
         shutil.rmtree(tmp, ignore_errors=True)
-    report["skipped"] = False
-    return report
+    return ShardRun(report, skipped=False)

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from tomd_datasets.dataset.plan import _counts, assign_by_sequence, assign_random
+from tomd_datasets.dataset._splits import _counts, assign_by_sequence, assign_random
 
 
 @pytest.mark.parametrize(
