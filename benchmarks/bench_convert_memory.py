@@ -43,7 +43,7 @@ from tomd_datasets.dataset import ConvertOptions, convert
 res = convert([sys.argv[1]], sys.argv[2], ConvertOptions(
     configs=("sequences",), explicit_configs=True, progress=False, window_s=5.0))
 stop.set()
-n = sum(v["num_examples"] for v in res.info["configs"]["sequences"]["splits"].values())
+n = sum(v.num_examples for v in res.info.configs["sequences"].splits.values())
 print(json.dumps({"frames": n, "vmhwm": status("VmHWM"), "rss_anon_peak": peak["anon"]}))
 """
 

@@ -85,7 +85,7 @@ def _staged_files(work: Path, shards: int) -> list[Recorded]:
     for i in range(shards):
         data = read_report(work, i)
         assert data is not None, f"shard {i} has no report"
-        out.extend(shard_files(work, data["pieces"]))
+        out.extend(shard_files(work, data.pieces))
     return out
 
 

@@ -16,9 +16,9 @@ from huggingface_hub.errors import RepositoryNotFoundError as HubMissing
 
 from tomd_datasets.dataset import schema
 from tomd_datasets.dataset._errors import IntegrityError, RepositoryNotFoundError
+from tomd_datasets.dataset._info import DatasetInfo
 from tomd_datasets.dataset._integrity import Recorded, contained, find_mismatches
 from tomd_datasets.dataset._repoid import check_repo_id, check_revision
-from tomd_datasets.dataset.loading import check_format_version, read_info
 from tomd_datasets.errors import DatasetError
 
 __all__ = ["check_repo_id", "check_revision", "download", "push"]
@@ -35,31 +35,23 @@ def _check_local(folder: Path, *, verify: bool = True, progress: bool = False) -
 
     if not folder.is_dir():
         raise RepositoryNotFoundError(f"{folder}: no such folder")
-    info = read_info(folder)
-    check_format_version(info, str(folder))
+    info = DatasetInfo.read(folder)
     card = folder / schema.CARD_FILE
     if not card.is_file() or schema.is_incomplete_card(card.read_text("utf-8", "replace")):
         raise RepositoryNotFoundError(
             f"{folder}: no {schema.CARD_FILE}: the conversion did not finish; rerun tomd convert"
         )
     nothing = "nothing was uploaded"
-    listed = info.get("files") or {}
-    if not isinstance(listed, dict):
-        raise IntegrityError(f"{folder}: {schema.INFO_FILE} has no file list; {nothing}")
+    listed = info.files
     files: list[Recorded] = []
     for rel, entry in sorted(listed.items()):
         path = contained(folder, rel)
-        if path is None or not isinstance(entry, dict):
+        if path is None:
             raise IntegrityError(
                 f"{folder}: {schema.INFO_FILE} lists {rel!r}, not a file under "
                 f"{schema.DATA_DIR}/; {nothing}"
             )
-        size, digest = entry.get("bytes"), entry.get("sha256")
-        files.append(
-            Recorded(
-                rel, path, size if isinstance(size, int) else -1, str(digest) if digest else ""
-            )
-        )
+        files.append(Recorded(rel, path, entry.bytes, entry.sha256))
     data = folder / schema.DATA_DIR
     extra = sorted(
         rel
@@ -111,6 +103,7 @@ def push(
         IntegrityError: a file is missing, of another size or sha256 than
             ``tomd_info.json`` records, or not listed there (nothing is uploaded).
         FormatVersionError: ``folder`` is in a format this release cannot read.
+        RecordError: its ``tomd_info.json`` lacks a field or has a malformed one.
         DatasetError: the Hub refused the upload (the Hub's message included).
     """
 

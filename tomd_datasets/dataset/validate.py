@@ -23,6 +23,7 @@ Checks, in order (each failure is one :class:`Problem` naming the file):
 
 from __future__ import annotations
 
+import fnmatch
 import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -39,14 +40,10 @@ from tqdm import tqdm
 from tomd_datasets._io import sha256_file
 from tomd_datasets.dataset import schema
 from tomd_datasets.dataset._card import card_yaml
-from tomd_datasets.dataset._errors import FormatVersionError, RepositoryNotFoundError
+from tomd_datasets.dataset._errors import FormatVersionError, RecordError, RepositoryNotFoundError
+from tomd_datasets.dataset._info import DatasetInfo, FileEntry, SplitEntry
 from tomd_datasets.dataset._integrity import contained
-from tomd_datasets.dataset.loading import (
-    check_format_version,
-    decode_depth,
-    decode_image,
-    decode_mask_png,
-)
+from tomd_datasets.dataset.loading import decode_depth, decode_image, decode_mask_png
 from tomd_datasets.errors import DatasetError
 from tomd_datasets.labels import illumination_index
 
@@ -107,135 +104,207 @@ def _card_yaml(path: Path) -> dict[str, Any]:
     return data
 
 
-def _check_card(root: Path, info: dict[str, Any], rep: ValidationReport) -> None:
-
+def _check_card(root: Path, info: DatasetInfo, rep: ValidationReport) -> None:
     card = root / schema.CARD_FILE
     if not card.is_file():
         rep.add(schema.CARD_FILE, "missing: datasets cannot load the repository without its card")
         return
     try:
         meta = _card_yaml(card)
-    except (ValueError, OSError) as err:
+    except (ValueError, OSError, yaml.YAMLError) as err:
         rep.add(schema.CARD_FILE, f"front matter does not parse ({err})")
         return
-    except Exception as err:  # yaml.YAMLError
-        rep.add(schema.CARD_FILE, f"front matter does not parse ({err})")
-        return
-    if str(meta.get("tomd_format_version")) != str(info.get("format_version")):
+    if str(meta.get("tomd_format_version")) != info.format_version:
         rep.add(
             schema.CARD_FILE,
             f"format version {meta.get('tomd_format_version')!r} differs from "
-            f"{schema.INFO_FILE}'s {info.get('format_version')!r}",
+            f"{schema.INFO_FILE}'s {info.format_version!r}",
         )
-    want = card_yaml(info)
+    want = card_yaml(info.to_json())
     for key in ("configs", "dataset_info"):
         if meta.get(key) != want[key]:
             rep.add(schema.CARD_FILE, f"{key}: does not match {schema.INFO_FILE} (edited by hand?)")
 
 
-def _check_accounting(info: dict[str, Any], rep: ValidationReport) -> None:
-    acc = info.get("accounting")
-    if not isinstance(acc, dict):
-        rep.add(schema.INFO_FILE, "no accounting report")
-        return
-    for src in info.get("sources", []):
-        name = src.get("sequence")
-        entry = acc.get(name)
-        if not isinstance(entry, dict):
+def _check_accounting(info: DatasetInfo, rep: ValidationReport) -> None:
+    for name in info.sequences:
+        entry = info.accounting.get(name)
+        if entry is None:
             rep.add(schema.INFO_FILE, f"accounting: no report for {name}")
-            continue
-        kept, read = entry.get("kept", -1), entry.get("lidar_read", -2)
-        dropped = sum(entry.get("dropped", {}).values())
-        if kept + dropped != read:
+        elif not entry.balances:
             rep.add(
                 schema.INFO_FILE,
-                f"accounting of {name} does not balance: kept {kept} + dropped {dropped} != "
-                f"read {read}",
+                f"accounting of {name} does not balance: kept {entry.kept} + dropped "
+                f"{entry.dropped_total} != read {entry.lidar_read}",
             )
 
 
-def _sha256(path: Path) -> str:
+def _check_row_meta(
+    rel: str,
+    row: dict[str, Any],
+    entry: FileEntry,
+    keys: set[tuple[str, int]],
+    rep: ValidationReport,
+) -> str:
+    """Checks of a row's keys, lux and mask against its file; returns the row's name."""
+    key = (str(row[schema.SEQUENCE]), int(row[schema.FRAME_INDEX]))
+    where = f"row {key[0]}/{key[1]}"
+    if key in keys:
+        rep.add(rel, f"{where}: stored twice")
+    keys.add(key)
+    if key[0] != entry.sequence:
+        rep.add(rel, f"{where}: belongs to sequence {key[0]}, not {entry.sequence}")
+    group = entry.group
+    level = group.rsplit("-", 1)[-1] if entry.labelled else None
+    lux, illum = row[schema.LUX], row[schema.ILLUMINATION]
+    expect = -1 if lux is None else int(illumination_index(lux))
+    if illum != expect:
+        rep.add(rel, f"{where}: illumination {illum} but lux {lux} gives {expect}")
+    if level in schema.ILLUMINATION_NAMES and illum != schema.ILLUMINATION_NAMES.index(level):
+        rep.add(rel, f"{where}: in {group} but illumination is {illum}")
+    if level == schema.UNKNOWN_LEVEL and lux is not None:
+        rep.add(rel, f"{where}: in {group} but lux is {lux}")
+    if entry.labelled and row[schema.MASK] is None:
+        rep.add(rel, f"{where}: labelled file row without a mask")
+    if not entry.labelled and row[schema.MASK] is not None:
+        rep.add(rel, f"{where}: unlabelled file row with a mask")
+    return where
 
-    return sha256_file(path)
+
+def _check_mask(
+    rel: str, where: str, raw: dict[str, Any], hw: tuple[int, int], rep: ValidationReport
+) -> None:
+    h, w = hw
+    m = cv2.imdecode(np.frombuffer(raw["bytes"], np.uint8), cv2.IMREAD_UNCHANGED)
+    if m is None:
+        rep.add(rel, f"{where}: mask does not decode")
+    elif m.shape[:2] != (h, w):
+        rep.add(rel, f"{where}: mask is {m.shape[1]}x{m.shape[0]}, left {w}x{h}")
+    elif not np.isin(m, (0, 1)).all():
+        rep.add(rel, f"{where}: mask is not binary (values {np.unique(m)[:6].tolist()})")
+    decode_mask_png(raw, where)
+
+
+def _check_pixels(
+    rel: str, where: str, row: dict[str, Any], max_dense: float, rep: ValidationReport
+) -> None:
+    """Images decode; depth and mask are the left image's size; depth within range."""
+    left = decode_image(row[schema.LEFT], where)
+    h, w = left.shape[:2]
+    for col, top in ((schema.SPARSE_DEPTH, SENSOR_MAX_RANGE_M), (schema.DENSE_DEPTH, max_dense)):
+        d = decode_depth(row[col], f"{where} {col}")
+        if d.shape != (h, w):
+            rep.add(rel, f"{where}: {col} is {d.shape[1]}x{d.shape[0]}, left {w}x{h}")
+        elif float(d.max(initial=0.0)) > top:
+            rep.add(rel, f"{where}: {col} reaches {d.max():.2f} m, beyond {top:g} m")
+    if row[schema.MASK] is not None:
+        _check_mask(rel, where, row[schema.MASK], (h, w), rep)
+    if schema.RIGHT in row and row[schema.RIGHT] is not None:
+        r = decode_image(row[schema.RIGHT], f"{where} right")
+        if r.shape != left.shape:
+            rep.add(rel, f"{where}: right image is not the left image's size")
+
+
+@dataclass
+class _Seen:
+    """What the file checks found, for the split checks: frames, rows and sequence per file."""
+
+    keys: set[tuple[str, int]] = field(default_factory=set)
+    rows: dict[str, int] = field(default_factory=dict)
+    sequence: dict[str, str] = field(default_factory=dict)
 
 
 def _check_rows(
     rel: str,
     pf: Any,
-    entry: dict[str, Any],
+    entry: FileEntry,
     max_dense: float,
     rep: ValidationReport,
-    keys: set[tuple[str, int]],
+    seen: _Seen,
     tick: Callable[[int], None],
     decode: bool,
 ) -> None:
-
-    group = str(entry.get("group"))
-    labelled = group != schema.UNLABELLED
-    level = group.rsplit("-", 1)[-1] if labelled else None
-    want_illum = (
-        schema.ILLUMINATION_NAMES.index(level) if level in schema.ILLUMINATION_NAMES else None
-    )
-    cols = [c for c in pf.schema_arrow.names]
+    cols = list(pf.schema_arrow.names)
     for rg in range(pf.num_row_groups):
         rows = pf.read_row_group(rg, columns=cols).to_pylist()
         for row in rows:
-            key = (str(row[schema.SEQUENCE]), int(row[schema.FRAME_INDEX]))
-            where = f"row {key[0]}/{key[1]}"
-            if key in keys:
-                rep.add(rel, f"{where}: stored twice")
-            keys.add(key)
-            if key[0] != entry.get("sequence"):
-                rep.add(rel, f"{where}: belongs to sequence {key[0]}, not {entry.get('sequence')}")
-            lux = row[schema.LUX]
-            illum = row[schema.ILLUMINATION]
-            expect = -1 if lux is None else int(illumination_index(lux))
-            if illum != expect:
-                rep.add(rel, f"{where}: illumination {illum} but lux {lux} gives {expect}")
-            if want_illum is not None and illum != want_illum:
-                rep.add(rel, f"{where}: in {group} but illumination is {illum}")
-            if level == schema.UNKNOWN_LEVEL and lux is not None:
-                rep.add(rel, f"{where}: in {group} but lux is {lux}")
-            if labelled and row[schema.MASK] is None:
-                rep.add(rel, f"{where}: labelled file row without a mask")
-            if not labelled and row[schema.MASK] is not None:
-                rep.add(rel, f"{where}: unlabelled file row with a mask")
+            where = _check_row_meta(rel, row, entry, seen.keys, rep)
             if not decode:
                 continue
             try:
-                left = decode_image(row[schema.LEFT], where)
-                h, w = left.shape[:2]
-                for col, top in (
-                    (schema.SPARSE_DEPTH, SENSOR_MAX_RANGE_M),
-                    (schema.DENSE_DEPTH, max_dense),
-                ):
-                    d = decode_depth(row[col], f"{where} {col}")
-                    if d.shape != (h, w):
-                        rep.add(rel, f"{where}: {col} is {d.shape[1]}x{d.shape[0]}, left {w}x{h}")
-                    elif float(d.max(initial=0.0)) > top:
-                        rep.add(rel, f"{where}: {col} reaches {d.max():.2f} m, beyond {top:g} m")
-                raw_mask = row[schema.MASK]
-                if raw_mask is not None:
-                    m = cv2.imdecode(
-                        np.frombuffer(raw_mask["bytes"], np.uint8), cv2.IMREAD_UNCHANGED
-                    )
-                    if m is None:
-                        rep.add(rel, f"{where}: mask does not decode")
-                    elif m.shape[:2] != (h, w):
-                        rep.add(rel, f"{where}: mask is {m.shape[1]}x{m.shape[0]}, left {w}x{h}")
-                    elif not np.isin(m, (0, 1)).all():
-                        rep.add(
-                            rel, f"{where}: mask is not binary (values {np.unique(m)[:6].tolist()})"
-                        )
-                    decode_mask_png(raw_mask, where)
-                if schema.RIGHT in row and row[schema.RIGHT] is not None:
-                    r = decode_image(row[schema.RIGHT], f"{where} right")
-                    if r.shape != left.shape:
-                        rep.add(rel, f"{where}: right image is not the left image's size")
+                _check_pixels(rel, where, row, max_dense, rep)
             except DatasetError as err:
                 rep.add(rel, str(err))
         rep.rows += len(rows)
         tick(len(rows))
+
+
+def _read_checked(root: Path, rep: ValidationReport) -> DatasetInfo | None:
+    """``tomd_info.json`` as a record, or None with the problem added."""
+    info_path = root / schema.INFO_FILE
+    if not info_path.is_file():
+        rep.add(schema.INFO_FILE, "missing: not a converted TOMD repository (or an incomplete one)")
+        return None
+    try:
+        data = json.loads(info_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as err:
+        rep.add(schema.INFO_FILE, f"does not parse ({err})")
+        return None
+    try:
+        return DatasetInfo.from_json(data, str(root))
+    except (FormatVersionError, RecordError) as err:
+        rep.add(schema.INFO_FILE, str(err))
+        return None
+
+
+def _open_checked(root: Path, rel: str, entry: FileEntry, rep: ValidationReport) -> Any | None:
+    """A listed file, opened as Parquet once its place, size and sha256 are checked."""
+    p = contained(root, rel)
+    if p is None:
+        rep.add(rel, f"listed in {schema.INFO_FILE} but not a path under {schema.DATA_DIR}/")
+        return None
+    if not p.is_file():
+        rep.add(rel, "missing")
+        return None
+    if p.stat().st_size != entry.bytes:
+        rep.add(rel, f"size {p.stat().st_size} != recorded {entry.bytes}")
+    if sha256_file(p) != entry.sha256:
+        rep.add(rel, "sha256 differs from the one recorded at conversion (corrupt or changed)")
+    try:
+        return pq.ParquetFile(str(p))
+    except Exception as err:  # pyarrow raises ArrowInvalid / OSError
+        rep.add(rel, f"not a readable Parquet file ({err})")
+        return None
+
+
+def _check_files(
+    root: Path, info: DatasetInfo, rep: ValidationReport, decode: bool, progress: bool
+) -> _Seen:
+    data = root / schema.DATA_DIR
+    on_disk = (
+        {p.relative_to(root).as_posix() for p in data.rglob("*.parquet")}
+        if data.is_dir()
+        else set()
+    )
+    for extra in sorted(on_disk - set(info.files)):
+        rep.add(extra, f"not listed in {schema.INFO_FILE} (a leftover of another conversion?)")
+    max_dense = info.max_depth_m + 1.0 / schema.DEPTH_SCALE
+    seen = _Seen()
+    total = sum(v.rows for v in info.files.values())
+    with tqdm(total=total, unit="row", desc="validate", disable=not progress or None) as bar:
+        for rel in sorted(info.files):
+            entry = info.files[rel]
+            rep.files += 1
+            pf = _open_checked(root, rel, entry, rep)
+            if pf is None:
+                continue
+            _check_schema(rel, pf, entry, rep)
+            if pf.metadata.num_rows != entry.rows:
+                rep.add(rel, f"{pf.metadata.num_rows} rows != recorded {entry.rows}")
+            seen.rows[rel] = pf.metadata.num_rows
+            seen.sequence[rel] = entry.sequence
+            _check_rows(rel, pf, entry, max_dense, rep, seen, bar.update, decode)
+    return seen
 
 
 def validate_repository(
@@ -251,122 +320,60 @@ def validate_repository(
     Raises:
         RepositoryNotFoundError: ``path`` is not a folder.
     """
-
     root = Path(path)
     if not root.is_dir():
         raise RepositoryNotFoundError(f"{root}: no such folder")
     rep = ValidationReport(root)
-    info_path = root / schema.INFO_FILE
-    if not info_path.is_file():
-        rep.add(schema.INFO_FILE, "missing: not a converted TOMD repository (or an incomplete one)")
-        return rep
-    try:
-        info = json.loads(info_path.read_text(encoding="utf-8"))
-        assert isinstance(info, dict)
-    except (OSError, json.JSONDecodeError, AssertionError) as err:
-        rep.add(schema.INFO_FILE, f"does not parse ({err})")
-        return rep
-    try:
-        check_format_version(info, str(root))
-    except FormatVersionError as err:
-        rep.add(schema.INFO_FILE, str(err))
+    info = _read_checked(root, rep)
+    if info is None:
         return rep
     _check_card(root, info, rep)
     _check_accounting(info, rep)
-    files: dict[str, Any] = info.get("files", {})
-    on_disk = (
-        {p.relative_to(root).as_posix() for p in (root / schema.DATA_DIR).rglob("*.parquet")}
-        if (root / schema.DATA_DIR).is_dir()
-        else set()
-    )
-    for extra in sorted(on_disk - set(files)):
-        rep.add(extra, f"not listed in {schema.INFO_FILE} (a leftover of another conversion?)")
-    max_dense = float(info.get("settings", {}).get("max_depth_m", 100.0)) + 1.0 / schema.DEPTH_SCALE
-    keys: set[tuple[str, int]] = set()
-    seq_of: dict[str, str] = {}
-    file_rows: dict[str, int] = {}
-    total = sum(int(v.get("rows", 0)) for v in files.values())
-    bar = tqdm(total=total, unit="row", desc="validate", disable=not progress or None)
-    try:
-        for rel in sorted(files):
-            entry = files[rel]
-            rep.files += 1
-            p = contained(root, rel)
-            if p is None:
-                rep.add(
-                    rel, f"listed in {schema.INFO_FILE} but not a path under {schema.DATA_DIR}/"
-                )
-                continue
-            if not p.is_file():
-                rep.add(rel, "missing")
-                continue
-            if p.stat().st_size != entry.get("bytes"):
-                rep.add(rel, f"size {p.stat().st_size} != recorded {entry.get('bytes')}")
-            if _sha256(p) != entry.get("sha256"):
-                rep.add(
-                    rel, "sha256 differs from the one recorded at conversion (corrupt or changed)"
-                )
-            try:
-                pf = pq.ParquetFile(str(p))
-            except Exception as err:  # pyarrow raises ArrowInvalid / OSError
-                rep.add(rel, f"not a readable Parquet file ({err})")
-                continue
-            _check_schema(rel, pf, entry, rep)
-            if pf.metadata.num_rows != entry.get("rows"):
-                rep.add(rel, f"{pf.metadata.num_rows} rows != recorded {entry.get('rows')}")
-            file_rows[rel] = pf.metadata.num_rows
-            seq_of[rel] = str(entry.get("sequence"))
-            _check_rows(rel, pf, entry, max_dense, rep, keys, bar.update, decode)
-    finally:
-        bar.close()
-    _check_splits(info, files, file_rows, seq_of, rep)
+    seen = _check_files(root, info, rep, decode, progress)
+    _check_splits(info, seen, rep)
     return rep
 
 
-def _check_splits(
-    info: dict[str, Any],
-    files: dict[str, Any],
-    file_rows: dict[str, int],
-    seq_of: dict[str, str],
-    rep: ValidationReport,
+def _check_split(
+    where: str, split: SplitEntry, info: DatasetInfo, seen: _Seen, rep: ValidationReport
 ) -> None:
-    """Split files = what their patterns match; sizes as recorded; splits disjoint."""
-    import fnmatch
+    """A split's files are what its patterns match; its size is the recorded one."""
+    pats = split.patterns
+    matched = sorted(p for p in info.files if any(fnmatch.fnmatchcase(p, g) for g in pats))
+    if matched != sorted(split.files):
+        rep.add(
+            schema.INFO_FILE,
+            f"{where}: its data_files patterns match {len(matched)} files, "
+            f"{len(split.files)} recorded",
+        )
+    got = sum(seen.rows.get(p, 0) for p in split.files)
+    if got != split.num_examples:
+        rep.add(
+            schema.INFO_FILE, f"{where}: {got} rows in its files, {split.num_examples} recorded"
+        )
+    if not got:
+        rep.add(schema.INFO_FILE, f"{where}: empty split")
 
-    for cfg, c in info.get("configs", {}).items():
+
+def _check_splits(info: DatasetInfo, seen: _Seen, rep: ValidationReport) -> None:
+    """Split files = what their patterns match; sizes as recorded; splits disjoint."""
+    for cfg, c in info.configs.items():
         owner: dict[str, str] = {}
         seq_split: dict[str, str] = {}
-        for split, s in c.get("splits", {}).items():
-            listed = list(s.get("files", []))
-            pats = list(s.get("patterns", []))
-            matched = sorted(p for p in files if any(fnmatch.fnmatchcase(p, g) for g in pats))
-            if matched != sorted(listed):
-                rep.add(
-                    schema.INFO_FILE,
-                    f"{cfg}/{split}: its data_files patterns match {len(matched)} files, "
-                    f"{len(listed)} recorded",
-                )
-            got = sum(file_rows.get(p, 0) for p in listed)
-            if got != s.get("num_examples"):
-                rep.add(
-                    schema.INFO_FILE,
-                    f"{cfg}/{split}: {got} rows in its files, {s.get('num_examples')} recorded",
-                )
-            if not got:
-                rep.add(schema.INFO_FILE, f"{cfg}/{split}: empty split")
+        for split, s in c.splits.items():
+            _check_split(f"{cfg}/{split}", s, info, seen, rep)
             if split not in schema.SPLITS and cfg != schema.SEQUENCES:
                 continue  # the lux splits divide test
-            for p in listed:
+            for p in s.files:
                 if owner.setdefault(p, split) != split:
                     rep.add(p, f"{cfg}: in both {owner[p]} and {split}")
                 if cfg == schema.ANNOTATED_BY_SEQUENCE:
-                    seq = seq_of.get(p, "")
+                    seq = seen.sequence.get(p, "")
                     if seq_split.setdefault(seq, split) != split:
                         rep.add(p, f"sequence {seq} is in both {seq_split[seq]} and {split}")
 
 
-def _check_schema(rel: str, pf: Any, entry: dict[str, Any], rep: ValidationReport) -> None:
-
+def _check_schema(rel: str, pf: Any, entry: FileEntry, rep: ValidationReport) -> None:
     want = schema.features(schema.SEQUENCES)
     got = pf.schema_arrow
     if got.names != list(want):
@@ -386,14 +393,20 @@ def _check_schema(rel: str, pf: Any, entry: dict[str, Any], rep: ValidationRepor
         else:
             if feats != want:
                 rep.add(rel, "huggingface features metadata differs from the format's features")
-    tomd = meta.get(schema.PARQUET_METADATA_KEY.encode())
+    _check_tomd_metadata(rel, meta.get(schema.PARQUET_METADATA_KEY.encode()), entry, rep)
+
+
+def _check_tomd_metadata(
+    rel: str, raw: bytes | None, entry: FileEntry, rep: ValidationReport
+) -> None:
     try:
-        t = json.loads(tomd) if tomd else {}
+        t = json.loads(raw) if raw else {}
     except ValueError:
         t = {}
-    for k in ("sequence", "window", "group"):
-        if t.get(k) != entry.get(k):
-            rep.add(rel, f"tomd metadata {k} {t.get(k)!r} != recorded {entry.get(k)!r}")
+    recorded = {"sequence": entry.sequence, "window": entry.window, "group": entry.group}
+    for k, v in recorded.items():
+        if t.get(k) != v:
+            rep.add(rel, f"tomd metadata {k} {t.get(k)!r} != recorded {v!r}")
     if str(t.get("format_version")) and t.get("format_version") != schema.FORMAT_VERSION:
         major = str(t.get("format_version", "")).split(".")[0]
         if major != str(schema.FORMAT_MAJOR):

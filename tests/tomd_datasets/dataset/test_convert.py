@@ -157,7 +157,7 @@ def test_released_layout_gives_the_same_rows(converted, synth_dir, tmp_path):
         out,
         ConvertOptions(configs=(schema.ANNOTATED,), explicit_configs=True, progress=False),
     )
-    assert [s["calibration"] for s in res.info["sources"]] == ["calibration.txt"] * 3
+    assert [s.calibration for s in res.info.sources] == ["calibration.txt"] * 3
     for split in ("train", "test_medium"):
         a, b = _load(converted, "annotated", split), _load(out, "annotated", split)
         assert a[schema.TIMESTAMP] == b[schema.TIMESTAMP]
@@ -175,10 +175,8 @@ def test_released_images_are_passed_through(synth_dir, tmp_path):
 
     out = tmp_path / "rel"
     res = convert([synth_dir / "TOMD"], out, ConvertOptions(progress=False))
-    assert res.info["pass_through"] == {
-        "stored": {"left": 90, "right": 90},
-        "passed": {"left": 90, "right": 90},
-    }
+    assert res.info.pass_through.stored == {"left": 90, "right": 90}
+    assert res.info.pass_through.passed == {"left": 90, "right": 90}
     assert "`left`: 90 of 90 images are the recorded bytes" in (out / schema.CARD_FILE).read_text()
     seen = 0
     for seq in SEQS:
@@ -216,7 +214,7 @@ def test_bag_jpeg_images_are_passed_through(tmp_path):
         out,
         ConvertOptions(configs=(schema.SEQUENCES,), explicit_configs=True, progress=False),
     )
-    assert res.info["pass_through"]["passed"] == {"left": 10, "right": 10}
+    assert res.info.pass_through.passed == {"left": 10, "right": 10}
     ds = _load(out, schema.SEQUENCES, "TOMD_06_14_24_part1")
     assert len(ds) == 10
     for row in ds:

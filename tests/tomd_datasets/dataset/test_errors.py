@@ -58,13 +58,13 @@ def test_empty_splits(tmp_path, make_tiny):
     res = convert(
         [one / "bags"], tmp_path / "o3", ConvertOptions(empty_splits="omit", progress=False)
     )
-    assert set(res.info["configs"][schema.ANNOTATED]["splits"]) == {
+    assert set(res.info.configs[schema.ANNOTATED].splits) == {
         "train",
         "validation",
         "test",
         "test_high",
     }
-    assert "annotated_by_sequence" in res.info["omitted"]
+    assert "annotated_by_sequence" in res.info.omitted
     assert validate_repository(tmp_path / "o3", decode=False).ok
     with pytest.raises(EmptySplitError, match="at least 3 sequences"):
         convert(
