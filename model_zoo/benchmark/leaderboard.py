@@ -24,8 +24,16 @@ from tomd_datasets.illumination import ILLUMINATION_LEVELS, level_range
 from tomd_datasets.inputs import INPUT_LABELS
 
 from ..fusion import FUSION_LABELS
-from ._errors import ResultFormatError, SubmissionError
-from .evaluate import LEVELS, RESULT_FORMAT, RESULT_VERSION, read_result
+from ._errors import BenchmarkError, ResultFormatError, SubmissionError
+from ._result import (
+    LEVELS,
+    ConfusionJSON,
+    DatasetJSON,
+    LevelJSON,
+    Result,
+    parse_result,
+    read_result,
+)
 from .metrics import METRIC_NAMES, METRIC_VERSION, Confusion
 
 __all__ = ["LEVEL_TITLES", "Leaderboard", "load_results", "validate_result"]
@@ -42,24 +50,27 @@ LEVEL_TITLES: Final = {
 _TOL: Final = 1e-9
 
 
-def _get(d: Mapping[str, Any], *path: str) -> Any:
-    cur: Any = d
-    for key in path:
-        if not isinstance(cur, Mapping) or key not in cur:
-            raise ResultFormatError(f"missing {'.'.join(path)}")
-        cur = cur[key]
-    return cur
-
-
-def _check_level(entry: Mapping[str, Any], where: str) -> Confusion:
+def _matrix(c: ConfusionJSON, where: str) -> Confusion:
     try:
-        c = Confusion.from_dict(_get(entry, "confusion"))
-    except Exception as err:
+        return Confusion.from_dict(c)
+    except BenchmarkError as err:  # a negative count
         raise SubmissionError(f"{where}: bad confusion matrix ({err})") from err
+
+
+def _check_level(entry: LevelJSON, where: str) -> Confusion:
+    """The level's matrix, once its figures are checked to follow from it."""
+    c = _matrix(entry["confusion"], where)
+    got_of = {
+        "accuracy": entry["accuracy"],
+        "precision": entry["precision"],
+        "recall": entry["recall"],
+        "iou": entry["iou"],
+        "f1": entry["f1"],
+    }
     for name, want in c.metrics().items():
-        got = entry.get(name)
+        got = got_of[name]
         same = (got is None and math.isnan(want)) or (
-            isinstance(got, int | float) and not math.isnan(want) and abs(got - want) <= _TOL
+            got is not None and not math.isnan(want) and abs(got - want) <= _TOL
         )
         if not same:
             raise SubmissionError(
@@ -69,17 +80,67 @@ def _check_level(entry: Mapping[str, Any], where: str) -> Confusion:
     return c
 
 
+def _check_dataset(
+    ds: DatasetJSON, source: str, split: str, dataset: Mapping[str, Any] | None
+) -> None:
+    """The result is of the leaderboard's split, config and dataset version, all frames scored."""
+    if ds["split"] != split:
+        raise SubmissionError(
+            f"{source}: computed on split {ds['split']!r}, the leaderboard is for {split!r} "
+            "(wrong split)"
+        )
+    if dataset is not None:
+        for key in ("config", "data_sha256"):
+            got = ds["config"] if key == "config" else ds["data_sha256"]
+            if got != dataset.get(key):
+                what = "dataset version" if key == "data_sha256" else "config"
+                raise SubmissionError(
+                    f"{source}: computed on another {what} ({key} {got[:16]!r} "
+                    f"vs {str(dataset.get(key))[:16]!r})"
+                )
+    expected = (dataset or {}).get("num_examples", ds["num_examples"])
+    if expected is not None and ds["frames"] != int(expected):
+        raise SubmissionError(
+            f"{source}: scored {ds['frames']} of the {expected} frames of split {split!r} "
+            "(missing frames)"
+        )
+
+
+def _check_sums(result: Result, source: str) -> None:
+    """Levels and frames add up to the overall matrix, and every figure follows from its matrix."""
+    frames = result["dataset"]["frames"]
+    overall = _check_level(result["overall"], f"{source} overall")
+    total = Confusion()
+    counted = 0
+    for name, entry in result["by_illumination"].items():
+        if name not in LEVELS:
+            raise SubmissionError(f"{source}: unknown illumination level {name!r}")
+        total = total + _check_level(entry, f"{source} {name}")
+        counted += entry["frames"]
+    if total != overall or counted != frames:
+        raise SubmissionError(
+            f"{source}: the illumination levels ({total.to_dict()}, {counted} frames) do not "
+            f"add up to the overall matrix ({overall.to_dict()}, {frames} frames)"
+        )
+    per_frame = result["frames"]
+    if per_frame:
+        where = f"{source} frames"
+        summed = sum((_matrix(f["confusion"], where) for f in per_frame), Confusion())
+        if summed != overall or len(per_frame) != frames:
+            raise SubmissionError(f"{source}: the per-frame matrices do not add up to overall")
+
+
 def validate_result(
     result: Mapping[str, Any],
     *,
     source: str = "result",
     split: str = "test",
     dataset: Mapping[str, Any] | None = None,
-) -> None:
-    """Reject a result that cannot go on the leaderboard, saying why.
+) -> Result:
+    """The typed result, once it is known it can go on the leaderboard; else why not.
 
     Args:
-        result: a result dict (``read_result``).
+        result: a result object (as a result file holds it).
         source: its name in messages (the file).
         split: the split the leaderboard is for.
         dataset: the reference dataset identity (``dataset_identity`` of the
@@ -87,71 +148,22 @@ def validate_result(
             ``None`` skips the version check.
 
     Raises:
-        ResultFormatError: not a TOMD result, or another result / metric version.
+        ResultFormatError: not a TOMD result, another result / metric version,
+            or a field missing or malformed (:func:`~._result.parse_result`).
         SubmissionError: wrong split; another dataset version or config; frames
             missing; figures that do not follow from the confusion matrices, or
             illumination levels / frames that do not add up to the overall matrix.
     """
-    try:
-        if result.get("format") != RESULT_FORMAT:
-            raise ResultFormatError(f"format is {result.get('format')!r}, not {RESULT_FORMAT!r}")
-        if result.get("result_version") != RESULT_VERSION:
-            raise ResultFormatError(
-                f"result version {result.get('result_version')!r}; this release reads "
-                f"{RESULT_VERSION}"
-            )
-        version = _get(result, "metric", "version")
-        ds = _get(result, "dataset")
-        got_split = _get(ds, "split")
-        frames = int(_get(ds, "frames"))
-        overall_entry = _get(result, "overall")
-        levels = _get(result, "by_illumination")
-    except ResultFormatError as err:
-        raise ResultFormatError(f"{source}: not a TOMD result file: {err}") from err
+    typed = parse_result(result, source)
+    version = typed["metric"]["version"]
     if version != METRIC_VERSION:
         raise ResultFormatError(
             f"{source}: computed with metric version {version!r}; the leaderboard uses "
             f"{METRIC_VERSION!r} (numbers would not compare)"
         )
-    if got_split != split:
-        raise SubmissionError(
-            f"{source}: computed on split {got_split!r}, the leaderboard is for {split!r} "
-            "(wrong split)"
-        )
-    if dataset is not None:
-        for key in ("config", "data_sha256"):
-            if ds.get(key) != dataset.get(key):
-                what = "dataset version" if key == "data_sha256" else "config"
-                raise SubmissionError(
-                    f"{source}: computed on another {what} ({key} {str(ds.get(key))[:16]!r} "
-                    f"vs {str(dataset.get(key))[:16]!r})"
-                )
-    expected = (dataset or {}).get("num_examples", ds.get("num_examples"))
-    if expected is not None and frames != int(expected):
-        raise SubmissionError(
-            f"{source}: scored {frames} of the {expected} frames of split {split!r} "
-            "(missing frames)"
-        )
-    overall = _check_level(overall_entry, f"{source} overall")
-    total = Confusion()
-    counted = 0
-    for name, entry in levels.items():
-        if name not in LEVELS:
-            raise SubmissionError(f"{source}: unknown illumination level {name!r}")
-        total = total + _check_level(entry, f"{source} {name}")
-        counted += int(entry.get("frames", 0))
-    if total != overall or counted != frames:
-        raise SubmissionError(
-            f"{source}: the illumination levels ({total.to_dict()}, {counted} frames) do not "
-            f"add up to the overall matrix ({overall.to_dict()}, {frames} frames)"
-        )
-    per_frame = result.get("frames")
-    if per_frame:
-        summed = Confusion()
-        for f in per_frame:
-            summed = summed + Confusion.from_dict(f["confusion"])
-        if summed != overall or len(per_frame) != frames:
-            raise SubmissionError(f"{source}: the per-frame matrices do not add up to overall")
+    _check_dataset(typed["dataset"], source, split, dataset)
+    _check_sums(typed, source)
+    return typed
 
 
 def load_results(
@@ -159,7 +171,7 @@ def load_results(
     *,
     split: str = "test",
     dataset: Mapping[str, Any] | None = None,
-) -> list[dict[str, Any]]:
+) -> list[Result]:
     """Read and validate result files; all must share one dataset version.
 
     Args:
@@ -170,11 +182,10 @@ def load_results(
     Raises:
         SubmissionError / ResultFormatError: the first file rejected, with the reason.
     """
-    results: list[dict[str, Any]] = []
+    results: list[Result] = []
     reference = dataset
     for p in paths:
-        r = read_result(p)
-        validate_result(r, source=str(p), split=split, dataset=reference)
+        r = validate_result(read_result(p), source=str(p), split=split, dataset=reference)
         if reference is None:
             reference = r["dataset"]
         results.append(r)
@@ -199,23 +210,31 @@ class _Row:
     device: str
 
 
-def _row(result: Mapping[str, Any]) -> _Row:
-    sub = result.get("submission", {})
-    levels: dict[str, dict[str, float]] = {
-        "overall": {m: _pct(result["overall"].get(m)) for m in METRIC_NAMES}
+def _figures(entry: LevelJSON) -> dict[str, float]:
+    got = {
+        "accuracy": entry["accuracy"],
+        "precision": entry["precision"],
+        "recall": entry["recall"],
+        "iou": entry["iou"],
+        "f1": entry["f1"],
     }
+    return {m: _pct(got[m]) for m in METRIC_NAMES}
+
+
+def _row(result: Result) -> _Row:
+    sub = result["submission"]
+    levels = {"overall": _figures(result["overall"])}
     for name, entry in result["by_illumination"].items():
-        levels[name] = {m: _pct(entry.get(m)) for m in METRIC_NAMES}
-    speed = result.get("speed") or {}
-    fusion = sub.get("fusion")
+        levels[name] = _figures(entry)
+    speed = result["speed"]
     return _Row(
-        name=str(sub.get("name", "?")),
-        fusion=FUSION_LABELS.get(str(fusion), "-"),
-        input1=INPUT_LABELS.get(str(sub.get("input1")), "-"),
-        input2=INPUT_LABELS.get(str(sub.get("input2")), "-"),
+        name=sub["name"],
+        fusion=FUSION_LABELS.get(str(sub["fusion"]), "-"),
+        input1=INPUT_LABELS.get(str(sub["input1"]), "-"),
+        input2=INPUT_LABELS.get(str(sub["input2"]), "-"),
         levels=levels,
-        fps=float(speed.get("fps", math.nan)),
-        device=str(speed.get("device", "-")),
+        fps=math.nan if speed is None else speed["fps"],
+        device="-" if speed is None else speed["device"],
     )
 
 
@@ -254,13 +273,13 @@ class Leaderboard:
     """Tables III and IV and a ranking over validated results.
 
     Args:
-        results: result dicts (validate them first: :func:`load_results`).
+        results: validated results (:func:`load_results`).
     """
 
     _METRICS: Final = ("accuracy", "iou", "f1")
     _TITLES: Final = {"accuracy": "Accuracy (%)", "iou": "IoU (%)", "f1": "F1 score (%)"}
 
-    def __init__(self, results: Sequence[Mapping[str, Any]]) -> None:
+    def __init__(self, results: Sequence[Result]) -> None:
         if not results:
             raise SubmissionError("no results to rank")
         self.rows = [_row(r) for r in results]
