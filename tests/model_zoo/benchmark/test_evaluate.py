@@ -192,6 +192,29 @@ def test_result_files_are_validated(scored, tiny_repo, tmp_path):
         load_results([tmp_path / "other_format.json"])
 
 
+def test_result_reader_types_every_field(scored, tmp_path):
+    """The one reader gives back what the writer wrote, and names a malformed field."""
+    result = scored[0]
+    good = write_result(result, tmp_path / "good.json")
+    assert read_result(good) == json.loads(json.dumps(result))
+    cases = {
+        "overall.confusion.tp": ("many", r"overall\.confusion\.tp should be an integer"),
+        "dataset.frames": (None, r"dataset\.frames should be an integer, not None"),
+        "speed.fps": ("fast", r"speed\.fps should be a number"),
+        "by_illumination": ([], r"by_illumination should be an object"),
+        "submission.inputs": ("rgb", r"submission\.inputs should be a list"),
+    }
+    for dotted, (value, why) in cases.items():
+        path = _write(result, tmp_path / f"{dotted}.json", **{dotted: value})
+        with pytest.raises(ResultFormatError, match=why) as info:
+            read_result(path)
+        assert str(info.value).startswith(f"{path}: not a TOMD result file: ")
+    missing = json.loads(json.dumps(result))
+    del missing["dataset"]["data_sha256"]
+    with pytest.raises(ResultFormatError, match=r"dataset\.data_sha256 is missing"):
+        validate_result(missing, source="r.json")
+
+
 def test_leaderboard_tables(scored):
     result = scored[0]
     a = json.loads(json.dumps(result))
