@@ -48,11 +48,11 @@ Architecture (TOMD paper, section IV-A; DMNet, He et al., ICCV 2019)::
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import functools
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
@@ -69,8 +69,15 @@ from ._backbone import (
     load_backbone_state,
     read_state_dict,
 )
+from ._dcm_blocks import (
+    DynamicConvModule,
+    DynamicMultiscaleHead,
+    adaptive_avg_pool_matmul,
+    dynamic_depthwise_conv,
+    input_adapter,
+)
 from ._inputs import INPUTS
-from ._layers import ConvBNReLU, InputBatchNorm, split_batchnorms
+from ._layers import InputBatchNorm, split_batchnorms
 from ._registry import ModelSpec, register_architecture, register_model
 from .errors import ModelError
 from .hub import HubModel
@@ -83,155 +90,30 @@ __all__ = [
     "dynamic_depthwise_conv",
 ]
 
-# -- blocks --------------------------------------------------------------------
-
-
-def _pool_matrix(size: int, bins: int, like: Tensor) -> Tensor:
-    """``(bins, size)`` averaging matrix with adaptive_avg_pool's bin edges."""
-    weights = torch.zeros(bins, size, dtype=like.dtype, device=like.device)
-    for i in range(bins):
-        start = (i * size) // bins
-        end = -((-(i + 1) * size) // bins)  # ceil((i + 1) * size / bins)
-        weights[i, start:end] = 1.0 / (end - start)
-    return weights
-
-
-def adaptive_avg_pool_matmul(x: Tensor, bins: int) -> Tensor:
-    """``F.adaptive_avg_pool2d(x, bins)`` as two matrix products.
-
-    Same bins (start = ⌊i·H/k⌋, end = ⌈(i+1)·H/k⌉) and same values; a
-    rectangle's mean is a row mean of column means. Used because ONNX has no
-    adaptive pooling when k does not divide H (k = 3, 5, 7 rarely do), and the
-    matrices are tiny.
-
-    Args:
-        x: ``(B, C, H, W)``.
-        bins: output size k.
-
-    Returns:
-        ``(B, C, k, k)``.
-    """
-    rows = _pool_matrix(int(x.shape[-2]), bins, x)
-    cols = _pool_matrix(int(x.shape[-1]), bins, x)
-    return torch.matmul(torch.matmul(rows, x), cols.t())
-
-
-def dynamic_depthwise_conv(x: Tensor, filters: Tensor) -> Tensor:
-    """Convolve each sample's channels with that sample's own k×k filters.
-
-    All B·C (sample, channel) pairs run as one grouped convolution over a
-    ``(1, B·C, H, W)`` view, instead of a Python loop over the batch. Output
-    keeps the input size: odd k pads (k−1)/2 on every side; even k pads one
-    more row/column at the top/left than at the bottom/right (DMNet's choice).
-    Like ``F.conv2d`` this is cross-correlation.
-
-    Args:
-        x: ``(B, C, H, W)`` features.
-        filters: ``(B, C, k, k)`` per-sample depthwise filters.
-
-    Returns:
-        ``(B, C, H, W)``.
-
-    Raises:
-        ModelError: batch/channel counts differ or filters are not square.
-    """
-    # Plain ints: when traced for export the sizes become constants, which
-    # ONNX needs for the kernel shape and the group count.
-    b, c, h, w = (int(s) for s in x.shape)
-    if filters.shape[0] != b or filters.shape[1] != c or filters.shape[2] != filters.shape[3]:
-        raise ModelError(f"filters {tuple(filters.shape)} do not fit features {tuple(x.shape)}")
-    k = int(filters.shape[-1])
-    pad = (k - 1) // 2
-    # F.pad order: (left, right, top, bottom)
-    padding = (pad, pad, pad, pad) if k % 2 == 1 else (pad + 1, pad, pad + 1, pad)
-    x = F.pad(x.reshape(1, b * c, h, w), padding)
-    out = F.conv2d(x, filters.reshape(b * c, 1, k, k), groups=b * c)
-    return out.reshape(b, c, h, w)
-
-
-class DynamicConvModule(nn.Module):
-    """One DCM: ``O_k = Conv1×1(f_k(F1) ⊛ g_k(F2))`` (paper Eq. 1).
-
-    Args:
-        in_channels: c, channels of F1 and F2.
-        channels: c', channels of the reduced map and of O_k.
-        kernel_size: k, size of the generated filters (any k ≥ 1).
-    """
-
-    def __init__(self, in_channels: int, channels: int, kernel_size: int) -> None:
-        super().__init__()
-        if kernel_size < 1:
-            raise ModelError(f"DCM kernel size must be >= 1, got {kernel_size}")
-        self.kernel_size = kernel_size
-        self.filter_gen = nn.Conv2d(in_channels, channels, 1)  # g_k after pooling
-        self.reduce = ConvBNReLU(in_channels, channels, 1)  # f_k
-        self.norm = nn.BatchNorm2d(channels)
-        self.act = nn.ReLU(inplace=True)
-        self.fuse = ConvBNReLU(channels, channels, 1)  # the 1×1 conv giving O_k
-
-    def filters(self, f2: Tensor) -> Tensor:
-        """``g_k(F2)``: ``(B, c, h, w)`` → per-sample filters ``(B, c', k, k)``."""
-        filters: Tensor = self.filter_gen(adaptive_avg_pool_matmul(f2, self.kernel_size))
-        return filters
-
-    def forward(self, f1: Tensor, f2: Tensor) -> Tensor:
-        """``(B, c, h, w)`` ×2 → O_k ``(B, c', h, w)``."""
-        out = dynamic_depthwise_conv(self.reduce(f1), self.filters(f2))
-        o_k: Tensor = self.fuse(self.act(self.norm(out)))
-        return o_k
-
-
-class DynamicMultiscaleHead(nn.Module):
-    """Parallel DCMs and the DMNet bottleneck/classifier.
-
-    Args:
-        in_channels: c of F1/F2.
-        channels: c' of each DCM and width of the 3×3 bottleneck (512 in DMNet).
-        kernel_sizes: the DCM filter sizes.
-        bottleneck_channels: output channels of the 3×3 bottleneck.
-        num_classes: output classes.
-        dropout: channel dropout before the classifier.
-        concat_f2: also concatenate F2: [F1, F2, O_1..O_7] (default [F1, O_1..O_7]).
-    """
-
-    def __init__(
-        self,
-        in_channels: int,
-        channels: int,
-        kernel_sizes: Sequence[int],
-        bottleneck_channels: int,
-        num_classes: int,
-        dropout: float,
-        *,
-        concat_f2: bool = False,
-    ) -> None:
-        super().__init__()
-        self.concat_f2 = concat_f2
-        self.dcms = nn.ModuleList(DynamicConvModule(in_channels, channels, k) for k in kernel_sizes)
-        concatenated = (2 if concat_f2 else 1) * in_channels + len(kernel_sizes) * channels
-        self.bottleneck = ConvBNReLU(concatenated, bottleneck_channels, 3)
-        self.dropout = nn.Dropout2d(dropout)
-        self.classifier = nn.Conv2d(bottleneck_channels, num_classes, 1)
-        nn.init.normal_(self.classifier.weight, std=0.01)  # mmseg's conv_seg init
-        if self.classifier.bias is not None:
-            nn.init.zeros_(self.classifier.bias)
-
-    def forward(self, f1: Tensor, f2: Tensor) -> Tensor:
-        """F1, F2 ``(B, c, h, w)`` → logits ``(B, num_classes, h, w)``."""
-        kept = [f1, f2] if self.concat_f2 else [f1]
-        features = torch.cat([*kept, *(dcm(f1, f2) for dcm in self.dcms)], dim=1)
-        logits: Tensor = self.classifier(self.dropout(self.bottleneck(features)))
-        return logits
-
-
-def _input_adapter() -> nn.Conv2d:
-    """1 → 3 channel 1×1 conv starting as (D, D, D): timm's sum-of-RGB-kernels rule."""
-    conv = nn.Conv2d(1, 3, 1, bias=False)
-    nn.init.ones_(conv.weight)
-    return conv
-
 
 # -- model -----------------------------------------------------------------------
+
+
+def _timm_backbone(name: str, output_stride: int) -> Any:
+    """timm's ``name`` as a ``features_only`` model at ``output_stride``, random weights.
+
+    Raises:
+        ModelError: timm cannot build it.
+    """
+    import timm  # deferred: listing the registry (which imports this module) stays light
+
+    try:
+        # ImageNet weights are loaded afterwards, by load_backbone_weights: timm's
+        # pretrained=True would take timm's default tag, not torchvision's.
+        return timm.create_model(
+            name,
+            pretrained=False,
+            features_only=True,
+            out_indices=(-1,),
+            output_stride=output_stride,
+        )
+    except (RuntimeError, ValueError, TypeError, OSError) as err:
+        raise ModelError(f"cannot build timm backbone {name!r}: {err}") from err
 
 
 @register_architecture
@@ -312,20 +194,7 @@ class DynamicFusionNet(HubModel):
         self.backbone_init = check_backbone_init(backbone_init)
         self.model_name = model_name
 
-        import timm  # deferred: importing model_zoo must stay light
-
-        try:
-            # ImageNet weights are loaded below, by load_backbone_weights: timm's
-            # pretrained=True would take timm's default tag, not torchvision's.
-            backbone_net: Any = timm.create_model(
-                backbone,
-                pretrained=False,
-                features_only=True,
-                out_indices=(-1,),
-                output_stride=output_stride,
-            )
-        except (RuntimeError, ValueError, TypeError, OSError) as err:
-            raise ModelError(f"cannot build timm backbone {backbone!r}: {err}") from err
+        backbone_net = _timm_backbone(backbone, output_stride)
         self.backbone: nn.Module = backbone_net
         two_inputs = input1 != input2
         self._input_norms: list[InputBatchNorm] = (
@@ -333,7 +202,7 @@ class DynamicFusionNet(HubModel):
         )
         in_channels = int(backbone_net.feature_info.channels()[-1])
         self.adapters = nn.ModuleDict(
-            {key: _input_adapter() for key in self.required_inputs if INPUTS[key].channels == 1}
+            {key: input_adapter() for key in self.required_inputs if INPUTS[key].channels == 1}
         )
         self.head = DynamicMultiscaleHead(
             in_channels,
@@ -560,67 +429,82 @@ default_cfgs: dict[str, ModelSpec] = {
 # -- entry points -----------------------------------------------------------------
 
 
-@register_model(default_cfgs["dmf_none_rgb_rgb"])
-def dmf_none_rgb_rgb(**kwargs: Any) -> DynamicFusionNet:
+def _entry_point(fn: Callable[..., DynamicFusionNet]) -> Callable[..., DynamicFusionNet]:
+    """Register ``fn`` under its own name (as timm's ``register_model``), with that name's spec.
+
+    ``fn(name, **kwargs)`` builds the model; the registered entry point is
+    ``fn`` with ``name`` given, so each name is written once, in its ``def``.
+    """
+    name = fn.__name__
+
+    @functools.wraps(fn)
+    def entry(**kwargs: Any) -> DynamicFusionNet:
+        return fn(name, **kwargs)
+
+    return register_model(default_cfgs[name])(entry)
+
+
+@_entry_point
+def dmf_none_rgb_rgb(name: str, **kwargs: Any) -> DynamicFusionNet:
     """No fusion: RGB / RGB."""
-    return _create("dmf_none_rgb_rgb", **kwargs)
+    return _create(name, **kwargs)
 
 
-@register_model(default_cfgs["dmf_none_ds_ds"])
-def dmf_none_ds_ds(**kwargs: Any) -> DynamicFusionNet:
+@_entry_point
+def dmf_none_ds_ds(name: str, **kwargs: Any) -> DynamicFusionNet:
     """No fusion: sparse depth / sparse depth."""
-    return _create("dmf_none_ds_ds", **kwargs)
+    return _create(name, **kwargs)
 
 
-@register_model(default_cfgs["dmf_none_dd_dd"])
-def dmf_none_dd_dd(**kwargs: Any) -> DynamicFusionNet:
+@_entry_point
+def dmf_none_dd_dd(name: str, **kwargs: Any) -> DynamicFusionNet:
     """No fusion: dense depth / dense depth."""
-    return _create("dmf_none_dd_dd", **kwargs)
+    return _create(name, **kwargs)
 
 
-@register_model(default_cfgs["dmf_early_rgds_rgds"])
-def dmf_early_rgds_rgds(**kwargs: Any) -> DynamicFusionNet:
+@_entry_point
+def dmf_early_rgds_rgds(name: str, **kwargs: Any) -> DynamicFusionNet:
     """Early fusion: rgD_s / rgD_s."""
-    return _create("dmf_early_rgds_rgds", **kwargs)
+    return _create(name, **kwargs)
 
 
-@register_model(default_cfgs["dmf_early_rgdd_rgdd"])
-def dmf_early_rgdd_rgdd(**kwargs: Any) -> DynamicFusionNet:
+@_entry_point
+def dmf_early_rgdd_rgdd(name: str, **kwargs: Any) -> DynamicFusionNet:
     """Early fusion: rgD_d / rgD_d."""
-    return _create("dmf_early_rgdd_rgdd", **kwargs)
+    return _create(name, **kwargs)
 
 
-@register_model(default_cfgs["dmf_cross_rgb_ds"])
-def dmf_cross_rgb_ds(**kwargs: Any) -> DynamicFusionNet:
+@_entry_point
+def dmf_cross_rgb_ds(name: str, **kwargs: Any) -> DynamicFusionNet:
     """Cross fusion: RGB / sparse depth."""
-    return _create("dmf_cross_rgb_ds", **kwargs)
+    return _create(name, **kwargs)
 
 
-@register_model(default_cfgs["dmf_cross_rgb_dd"])
-def dmf_cross_rgb_dd(**kwargs: Any) -> DynamicFusionNet:
+@_entry_point
+def dmf_cross_rgb_dd(name: str, **kwargs: Any) -> DynamicFusionNet:
     """Cross fusion: RGB / dense depth."""
-    return _create("dmf_cross_rgb_dd", **kwargs)
+    return _create(name, **kwargs)
 
 
-@register_model(default_cfgs["dmf_mixed_rgb_rgds"])
-def dmf_mixed_rgb_rgds(**kwargs: Any) -> DynamicFusionNet:
+@_entry_point
+def dmf_mixed_rgb_rgds(name: str, **kwargs: Any) -> DynamicFusionNet:
     """Mixed fusion: RGB / rgD_s."""
-    return _create("dmf_mixed_rgb_rgds", **kwargs)
+    return _create(name, **kwargs)
 
 
-@register_model(default_cfgs["dmf_mixed_rgb_rgdd"])
-def dmf_mixed_rgb_rgdd(**kwargs: Any) -> DynamicFusionNet:
+@_entry_point
+def dmf_mixed_rgb_rgdd(name: str, **kwargs: Any) -> DynamicFusionNet:
     """Mixed fusion: RGB / rgD_d, the paper's best configuration."""
-    return _create("dmf_mixed_rgb_rgdd", **kwargs)
+    return _create(name, **kwargs)
 
 
-@register_model(default_cfgs["dmf_cross_rgb_dd_catf2"])
-def dmf_cross_rgb_dd_catf2(**kwargs: Any) -> DynamicFusionNet:
+@_entry_point
+def dmf_cross_rgb_dd_catf2(name: str, **kwargs: Any) -> DynamicFusionNet:
     """Cross fusion RGB / dense depth, concatenating [F1, F2, O_k] (diagnostic)."""
-    return _create("dmf_cross_rgb_dd_catf2", **kwargs)
+    return _create(name, **kwargs)
 
 
-@register_model(default_cfgs["dmf_mixed_rgb_rgdd_catf2"])
-def dmf_mixed_rgb_rgdd_catf2(**kwargs: Any) -> DynamicFusionNet:
+@_entry_point
+def dmf_mixed_rgb_rgdd_catf2(name: str, **kwargs: Any) -> DynamicFusionNet:
     """Mixed fusion RGB / rgD_d, concatenating [F1, F2, O_k] (diagnostic)."""
-    return _create("dmf_mixed_rgb_rgdd_catf2", **kwargs)
+    return _create(name, **kwargs)
