@@ -35,27 +35,20 @@ readable; the report then says ``"interrupted": true``.
 
 from __future__ import annotations
 
-import datetime as _dt
-import json
 import math
-import os
 import time
-from abc import ABC, abstractmethod
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack
-from dataclasses import dataclass, field
-from fractions import Fraction
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final, Literal
 
-import cv2
 import numpy as np
 import numpy.typing as npt
 import torch
 from torch import Tensor
 from tqdm import tqdm
 
-from tomd_datasets import __version__
 from tomd_datasets.dataset.builder import Completion, dense_depth, sparse_depth
 from tomd_datasets.dataset.loading import as_stored_depth, model_tensors
 from tomd_datasets.dataset.plan import find_calibration, fit_calibration
@@ -67,7 +60,32 @@ from tomd_datasets.sources.base import SourceSpec, discover_sources, open_source
 from tomd_datasets.sources.records import Stream
 from tomd_datasets.sources.topicmap import TopicMap
 
-from ._inputs import INPUTS
+from ._predict_outputs import (
+    OVERLAY_ALPHA,
+    OVERLAY_RGB,
+    OverlayVideo,
+    atomic_write,
+    encode_png_rgb,
+    overlay_image,
+)
+from ._predict_report import (
+    LIDAR_HZ,
+    REPORT_FILE,
+    REPORT_FORMAT,
+    REPORT_VERSION,
+    STAGES,
+    PredictReport,
+    SourceSummary,
+    read_report,
+)
+from ._predictors import (
+    ExportingPredictor,
+    OnnxPredictor,
+    Predictor,
+    TorchPredictor,
+    device_for,
+    weights_folder,
+)
 from ._recording import OverlayFormat, RecordingWriter, TeeSource, check_recording_path
 from .benchmark.evaluate import load_model
 from .benchmark.metrics import logits_to_classes
@@ -75,6 +93,9 @@ from .errors import ModelError
 
 __all__ = [
     "LIDAR_HZ",
+    "OVERLAY_ALPHA",
+    "OVERLAY_RGB",
+    "REPORT_FILE",
     "REPORT_FORMAT",
     "REPORT_VERSION",
     "STAGES",
@@ -82,24 +103,13 @@ __all__ = [
     "PredictFrame",
     "PredictReport",
     "Predictor",
+    "SourceSummary",
     "load_predictor",
+    "overlay_image",
     "predict",
     "read_report",
 ]
 
-REPORT_FORMAT: Final = "tomd-predict"
-#: Bumped when ``predict.json``'s layout changes.
-REPORT_VERSION: Final = 1
-REPORT_FILE: Final = "predict.json"
-#: The rate the real-time factor is measured against: the OS1's sweep rate, TOMD's frame clock.
-LIDAR_HZ: Final = 10.0
-#: Per-frame stages, in order: reading and decoding the frame's messages, D_s, D_d, the
-#: model's input tensors (resize, rgD), the model (forward, upsampling, argmax), the outputs.
-STAGES: Final = ("read", "sparse_depth", "dense_depth", "inputs", "model", "write")
-#: The trail's colour in the overlay (the prediction red, as the demo's figures draw it),
-#: and how much of it covers the image.
-OVERLAY_RGB: Final = (255, 0, 0)
-OVERLAY_ALPHA: Final = 0.45
 _SEC: Final = 1_000_000_000
 _NEEDS_SPARSE = frozenset({"sparse_depth", "rgd_s", "dense_depth", "rgd_d"})
 _NEEDS_DENSE = frozenset({"dense_depth", "rgd_d"})
@@ -213,252 +223,37 @@ class PredictFrame:
     latency_s: dict[str, float]
 
 
-@dataclass
-class SourceSummary:
-    """One recording in the report."""
-
-    sequence: str
-    path: str
-    calibration: str
-    frames: int = 0
-    first_ns: int | None = None
-    last_ns: int | None = None
-    accounting: dict[str, Any] = field(default_factory=dict)
-    outputs: dict[str, str] = field(default_factory=dict)
-    #: with ``--recording``: source messages copied, masks added
-    recording: dict[str, int] | None = None
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "sequence": self.sequence,
-            "path": self.path,
-            "calibration": self.calibration,
-            "frames": self.frames,
-            "first_ns": self.first_ns,
-            "last_ns": self.last_ns,
-            "accounting": self.accounting,
-            "outputs": self.outputs,
-            "recording": self.recording,
-        }
-
-
-def _stage_stats(values: Sequence[float]) -> dict[str, float | None]:
-    if not values:
-        return {"median_ms": None, "p95_ms": None, "mean_ms": None}
-    a = np.asarray(values, np.float64) * 1e3
-    return {
-        "median_ms": float(np.median(a)),
-        "p95_ms": float(np.percentile(a, 95)),
-        "mean_ms": float(a.mean()),
-    }
-
-
-@dataclass
-class PredictReport:
-    """``predict.json``: what ran, on what, how fast. One writer (:meth:`write`), one
-    reader (:func:`read_report`).
-
-    ``fps`` is frames predicted per second of wall time over the whole loop
-    (reading, geometry, model, writing; the first frame's warm-up included);
-    ``realtime_factor`` is ``fps / LIDAR_HZ``: at 1 or more, ``predict`` keeps up
-    with every sweep of a 10 Hz LiDAR.
-    """
-
-    model: dict[str, Any]
-    settings: dict[str, Any]
-    sources: list[SourceSummary] = field(default_factory=list)
-    latency_s: dict[str, list[float]] = field(default_factory=lambda: {s: [] for s in STAGES})
-    seconds: float = 0.0
-    interrupted: bool = False
-
-    @property
-    def frames(self) -> int:
-        return sum(s.frames for s in self.sources)
-
-    @property
-    def fps(self) -> float:
-        return self.frames / self.seconds if self.seconds > 0 else 0.0
-
-    def to_dict(self) -> dict[str, Any]:
-        totals = [sum(v) for v in zip(*(self.latency_s[s] for s in STAGES), strict=True)]
-        return {
-            "format": REPORT_FORMAT,
-            "report_version": REPORT_VERSION,
-            "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-            "writer": f"tomd-datasets {__version__}",
-            "interrupted": self.interrupted,
-            "model": self.model,
-            "settings": self.settings,
-            "frames": self.frames,
-            "seconds": self.seconds,
-            "fps": self.fps,
-            "lidar_hz": LIDAR_HZ,
-            "realtime_factor": self.fps / LIDAR_HZ,
-            "latency": {
-                **{s: _stage_stats(self.latency_s[s]) for s in STAGES},
-                "frame": _stage_stats(totals),
-            },
-            "sources": [s.to_dict() for s in self.sources],
-        }
-
-    def write(self, out: Path) -> Path:
-        """Write ``out/predict.json`` whole (temporary file, then rename)."""
-        path = out / REPORT_FILE
-        _atomic_write(path, (json.dumps(self.to_dict(), indent=1) + "\n").encode())
-        return path
-
-
-def read_report(path: str | Path) -> dict[str, Any]:
-    """Read a ``predict.json`` (a file or its folder), checking its format and version.
-
-    Raises:
-        ConfigError: missing, not JSON, or not a predict report of this version.
-    """
-    p = Path(path)
-    if p.is_dir():
-        p = p / REPORT_FILE
-    try:
-        data = json.loads(p.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise ConfigError(f"{p}: not a readable predict report ({err})") from err
-    if not isinstance(data, dict) or data.get("format") != REPORT_FORMAT:
-        raise ConfigError(f"{p}: not a {REPORT_FORMAT} report")
-    if data.get("report_version") != REPORT_VERSION:
-        raise ConfigError(
-            f"{p}: report version {data.get('report_version')!r}, this release reads "
-            f"{REPORT_VERSION}"
-        )
-    return data
-
-
 # -- the model -------------------------------------------------------------------------------
 
 
-class Predictor(ABC):
-    """A model behind one call: raw inputs ``(1, C, H, W)`` → logits ``(1, 2, h, w)`` on the CPU.
+def _onnx_predictor(cfg: PredictConfig, dev: torch.device) -> OnnxPredictor:
+    """An ``.onnx`` file's predictor (``cfg.weights``), checked against ``cfg``.
 
-    Attributes:
-        inputs: the raw inputs it reads, in order.
-        size: ``(width, height)`` it reads, or ``None`` (any; the images' size).
-        description: what :class:`PredictReport` records about it.
+    Raises:
+        ConfigError: ``--backend torch``; a ``--size`` other than the graph's.
+        ModelError: no such file, or one ONNX Runtime cannot use.
     """
-
-    inputs: tuple[str, ...]
-    size: tuple[int, int] | None
-    description: dict[str, Any]
-
-    @abstractmethod
-    def __call__(self, inputs: Mapping[str, Tensor]) -> Tensor:
-        """Logits ``(1, 2, h, w)`` on the CPU for one frame's raw inputs."""
-
-
-class _TorchPredictor(Predictor):
-    def __init__(self, model: Any, device: torch.device, size: tuple[int, int] | None) -> None:
-        self.model = model.to(device).eval()
-        self.device = device
-        self.inputs = tuple(model.required_inputs)
-        self.size = size
-
-    def __call__(self, inputs: Mapping[str, Tensor]) -> Tensor:
-        with torch.inference_mode():
-            logits: Tensor = self.model({k: inputs[k].to(self.device) for k in self.inputs})
-            return logits.float().cpu()
-
-
-class _OnnxPredictor(Predictor):
-    def __init__(self, path: Path, device: torch.device) -> None:
-        import onnxruntime as ort  # heavy: onnxruntime, only for --backend onnx
-
-        providers = ["CPUExecutionProvider"]
-        if device.type == "cuda" and "CUDAExecutionProvider" in ort.get_available_providers():
-            providers.insert(0, "CUDAExecutionProvider")
-        try:
-            self.session = ort.InferenceSession(str(path), providers=providers)
-        except Exception as err:  # onnxruntime raises its own untyped errors
-            raise ModelError(f"{path}: not an ONNX model ONNX Runtime can load ({err})") from err
-        meta = self.session.get_inputs()
-        names = tuple(i.name for i in meta)
-        unknown = [n for n in names if n not in INPUTS]
-        if unknown:
-            raise ModelError(
-                f"{path}: inputs {unknown} are not model inputs ({', '.join(INPUTS)}); "
-                "was it written by model_zoo.export.export_onnx?"
-            )
-        self.inputs = names
-        self.providers = self.session.get_providers()
-        self._float_rgb = any(i.name == "rgb" and i.type != "tensor(uint8)" for i in meta)
-        sizes = {
-            (int(i.shape[3]), int(i.shape[2]))
-            for i in meta
-            if INPUTS[i.name].channels and all(isinstance(d, int) for d in i.shape)
-        }
-        if len(sizes) > 1:
-            raise ModelError(f"{path}: its image inputs disagree in size: {sorted(sizes)}")
-        self.size = next(iter(sizes)) if sizes else None
-
-    def __call__(self, inputs: Mapping[str, Tensor]) -> Tensor:
-        feed: dict[str, npt.NDArray[Any]] = {}
-        for k in self.inputs:
-            x = inputs[k]
-            if k == "rgb" and self._float_rgb and x.dtype == torch.uint8:
-                x = x.float() / 255.0
-            feed[k] = x.numpy()
-        (logits,) = self.session.run(["logits"], feed)
-        return torch.from_numpy(np.asarray(logits, np.float32))
-
-
-class _ExportingPredictor(Predictor):
-    """A torch model run by ONNX Runtime: exported on the first call, at that call's shapes."""
-
-    def __init__(self, model: Any, path: Path, device: torch.device) -> None:
-        self.model = model
-        self.path = path
-        self.device = device
-        self.inputs = tuple(model.required_inputs)
-        self.size = None
-        self._session: _OnnxPredictor | None = None
-
-    def __call__(self, inputs: Mapping[str, Tensor]) -> Tensor:
-        if self._session is None:
-            from model_zoo.export import export_onnx  # heavy: the torch.onnx exporter
-
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            export_onnx(self.model, {k: inputs[k] for k in self.inputs}, self.path)
-            self._session = _OnnxPredictor(self.path, self.device)
-            self.description["providers"] = self._session.providers
-        return self._session(inputs)
-
-
-def _device(device: str | None) -> torch.device:
-    try:
-        dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
-    except RuntimeError as err:
-        raise ConfigError(f"--device {device!r}: {err}") from err
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise ConfigError(f"--device {device}: CUDA is not available here")
-    return dev
-
-
-def _train_size(folder: Path) -> tuple[int, int] | None:
-    """The size a ``tomd train`` run trained at (its ``train_log.json``), if recorded."""
-    log = folder / "train_log.json"
-    if not log.is_file():
-        return None
-    try:
-        size = json.loads(log.read_text(encoding="utf-8")).get("config", {}).get("size")
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, AttributeError) as err:
-        raise ModelError(f"{log}: not a readable training log ({err})") from err
-    return None if size is None else (int(size[0]), int(size[1]))
-
-
-def _weights_folder(weights: str) -> tuple[str, tuple[int, int] | None]:
-    """(what ``from_pretrained`` loads, the training size) for a run folder, model folder or id."""
-    p = Path(weights)
-    if p.is_dir() and (p / "model" / "config.json").is_file():  # tomd train's OUT
-        return str(p / "model"), _train_size(p)
-    if p.is_dir():
-        return str(p), _train_size(p) or _train_size(p.parent)
-    return weights, None  # a Hub id (from_pretrained names a bad one)
+    path = Path(cfg.weights)
+    if cfg.backend == "torch":
+        raise ConfigError(f"{path}: an ONNX file runs with --backend onnx, not torch")
+    if not path.is_file():
+        raise ModelError(f"{path}: no such ONNX file")
+    onnx_pred = OnnxPredictor(path, dev)
+    baked = onnx_pred.size
+    if cfg.size is not None and baked is not None and baked != cfg.size:
+        raise ConfigError(
+            f"{path}: the graph reads {baked[0]}x{baked[1]}, "
+            f"not --size {cfg.size[0]}x{cfg.size[1]} (export it at that size)"
+        )
+    onnx_pred.description = {
+        "name": cfg.model,
+        "weights": str(path),
+        "backend": "onnx",
+        "providers": onnx_pred.providers,
+        "inputs": list(onnx_pred.inputs),
+        "input_size": None if onnx_pred.size is None else list(onnx_pred.size),
+    }
+    return onnx_pred
 
 
 def load_predictor(cfg: PredictConfig, out: Path) -> Predictor:
@@ -473,30 +268,10 @@ def load_predictor(cfg: PredictConfig, out: Path) -> Predictor:
         ConfigError: ``--backend torch`` with an ``.onnx`` file; a ``--size``
             other than an ONNX graph's.
     """
-    dev = _device(cfg.device)
+    dev = device_for(cfg.device)
     if cfg.weights.lower().endswith(".onnx"):
-        path = Path(cfg.weights)
-        if cfg.backend == "torch":
-            raise ConfigError(f"{path}: an ONNX file runs with --backend onnx, not torch")
-        if not path.is_file():
-            raise ModelError(f"{path}: no such ONNX file")
-        onnx_pred = _OnnxPredictor(path, dev)
-        baked = onnx_pred.size
-        if cfg.size is not None and baked is not None and baked != cfg.size:
-            raise ConfigError(
-                f"{path}: the graph reads {baked[0]}x{baked[1]}, "
-                f"not --size {cfg.size[0]}x{cfg.size[1]} (export it at that size)"
-            )
-        onnx_pred.description = {
-            "name": cfg.model,
-            "weights": str(path),
-            "backend": "onnx",
-            "providers": onnx_pred.providers,
-            "inputs": list(onnx_pred.inputs),
-            "input_size": None if onnx_pred.size is None else list(onnx_pred.size),
-        }
-        return onnx_pred
-    source, trained = _weights_folder(cfg.weights)
+        return _onnx_predictor(cfg, dev)
+    source, trained = weights_folder(cfg.weights)
     model = load_model(cfg.model, source)
     size = cfg.size or trained
     name = getattr(model, "model_name", None) or type(model).__name__
@@ -508,97 +283,14 @@ def load_predictor(cfg: PredictConfig, out: Path) -> Predictor:
     }
     pred: Predictor
     if cfg.backend == "onnx":
-        pred = _ExportingPredictor(model, out / "model.onnx", dev)
+        pred = ExportingPredictor(model, out / "model.onnx", dev)
         description.update(backend="onnx", onnx=str(out / "model.onnx"))
     else:
-        pred = _TorchPredictor(model, dev, size)
+        pred = TorchPredictor(model, dev, size)
         description.update(backend="torch", device=str(dev))
     pred.size = size
     pred.description = description
     return pred
-
-
-# -- outputs ---------------------------------------------------------------------------------
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    """``path`` holds ``data`` whole or not at all (an interrupt leaves no half file)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
-def _png(rgb: npt.NDArray[np.uint8]) -> bytes:
-    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-    if not ok:  # pragma: no cover - cv2 encodes every uint8 RGB image
-        raise ModelError(f"PNG encoding failed for a {rgb.shape} image")
-    return bytes(buf.tobytes())
-
-
-def overlay_image(
-    left: npt.NDArray[np.uint8], mask: npt.NDArray[np.uint8]
-) -> npt.NDArray[np.uint8]:
-    """``left`` (H×W×3 RGB) with the traversable pixels of ``mask`` tinted :data:`OVERLAY_RGB`."""
-    out = left.copy()
-    sel = mask.astype(bool)
-    tint = np.asarray(OVERLAY_RGB, np.float32)
-    out[sel] = np.rint((1 - OVERLAY_ALPHA) * left[sel] + OVERLAY_ALPHA * tint).astype(np.uint8)
-    return out
-
-
-class _Video:
-    """``overlay/<sequence>.mp4``: H.264 (libx264, yuv420p) through PyAV, stamped in ms.
-
-    Frames are stamped with their own times (the left image's stamp), so the
-    video plays at the recording's pace whatever ``--every`` skipped.
-    """
-
-    def __init__(self, path: Path, rate: float) -> None:
-        try:
-            import av  # heavy: PyAV (FFmpeg), only when an overlay is written
-        except ImportError as err:
-            raise ConfigError(
-                "the overlay video needs PyAV: pip install 'tomd-datasets[models]' "
-                "(or pass --no-overlay)"
-            ) from err
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self.path = path
-        self._av = av
-        self.container = av.open(str(path), mode="w")
-        self.stream: Any = None
-        self.rate = Fraction(rate).limit_denominator(1000)
-        self.t0: int | None = None
-        self.last_pts = -1
-
-    def add(self, rgb: npt.NDArray[np.uint8], t_ns: int) -> None:
-        h, w = rgb.shape[:2]
-        if self.stream is None:
-            self.stream = self.container.add_stream("libx264", rate=self.rate)
-            # yuv420p (what every player decodes) needs even sides: pad by one pixel
-            self.stream.width, self.stream.height = w + w % 2, h + h % 2
-            self.stream.pix_fmt = "yuv420p"
-            self.stream.codec_context.time_base = Fraction(1, 1000)
-            self.t0 = t_ns
-        if w % 2 or h % 2:
-            rgb = np.pad(rgb, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")
-        assert self.t0 is not None
-        frame = self._av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
-        pts = max(self.last_pts + 1, round((t_ns - self.t0) / 1e6))
-        frame.pts, frame.time_base = pts, Fraction(1, 1000)
-        self.last_pts = pts
-        for packet in self.stream.encode(frame):
-            self.container.mux(packet)
-
-    def close(self) -> None:
-        try:
-            if self.stream is not None:
-                for packet in self.stream.encode(None):
-                    self.container.mux(packet)
-        finally:
-            self.container.close()
-        if self.stream is None:  # no frame: an empty container is no video
-            self.path.unlink(missing_ok=True)
 
 
 # -- the loop --------------------------------------------------------------------------------
@@ -668,6 +360,65 @@ def _open_recording(
     return TeeSource(src, rec), rec
 
 
+@dataclass
+class _Outputs:
+    """Where one source's predictions go: mask files, the overlay video, the recording."""
+
+    cfg: PredictConfig
+    sequence: str
+    summary: SourceSummary
+    rec: RecordingWriter | None = None
+    video: OverlayVideo | None = None
+
+    def skip(self, frame: Frame) -> None:
+        """A frame ``--every`` leaves out: the recording still copies its messages."""
+        if self.rec is not None:
+            self.rec.frame(frame.left_timestamp_ns)
+
+    def write(self, frame: Frame, mask: npt.NDArray[np.uint8]) -> None:
+        """The mask file, the overlay video's frame and the recording's messages of ``frame``."""
+        cfg = self.cfg
+        rel = Path("masks") / self.sequence / f"{frame.timestamp_ns}.png"
+        atomic_write(cfg.out / rel, encode_png_rgb(encode_mask_palette(mask)))
+        self.summary.outputs.setdefault("masks", str(rel.parent))
+        drawn = overlay_image(frame.left, mask) if cfg.overlay or self.rec is not None else None
+        if cfg.overlay and drawn is not None:
+            if self.video is None:
+                name = Path("overlay") / f"{self.sequence}.mp4"
+                self.video = OverlayVideo(cfg.out / name, LIDAR_HZ / cfg.every)
+                self.summary.outputs["overlay"] = str(name)
+            self.video.add(drawn, frame.left_timestamp_ns)
+        if self.rec is not None:
+            self.rec.frame(frame.left_timestamp_ns, mask, drawn)
+
+
+def _predict_frame(
+    frame: Frame,
+    calib: Calibration,
+    pred: Predictor,
+    outputs: _Outputs,
+    times: dict[str, float],
+    on_frame: Callable[[PredictFrame], None] | None,
+) -> None:
+    """Predict one frame and write its outputs; fills ``times`` (the stages after ``read``)."""
+    cfg = outputs.cfg
+    inputs = _frame_inputs(frame, calib, pred.inputs, pred.size, cfg.completion, times)
+    t0 = time.perf_counter()
+    logits = pred(inputs)
+    h, w = frame.left.shape[:2]
+    mask = logits_to_classes(logits, (h, w))[0].numpy().astype(np.uint8)
+    times["model"] = time.perf_counter() - t0
+    if on_frame is not None:
+        on_frame(
+            PredictFrame(
+                outputs.sequence, frame.timestamp_ns, frame.left_timestamp_ns, inputs, mask, times
+            )
+        )
+    t1 = time.perf_counter()
+    outputs.write(frame, mask)
+    times["write"] = time.perf_counter() - t1
+
+
 def _predict_source(
     spec: SourceSpec,
     cfg: PredictConfig,
@@ -680,8 +431,7 @@ def _predict_source(
     summary = SourceSummary(spec.name, str(spec.paths[0]), calib_from)
     report.sources.append(summary)
     accounting = FrameReport(spec.name)
-    video: _Video | None = None
-    rec: RecordingWriter | None = None
+    outputs = _Outputs(cfg, spec.name, summary)
     try:
         with ExitStack() as stack:
             src = stack.enter_context(
@@ -689,16 +439,15 @@ def _predict_source(
             )
             src.check_required()
             start_ns, stop_ns = _span_ns(src, cfg.start_s, cfg.end_s)
-            read, rec = _open_recording(stack, src, cfg, (start_ns, stop_ns))
-            if rec is not None:
+            read, outputs.rec = _open_recording(stack, src, cfg, (start_ns, stop_ns))
+            if outputs.rec is not None:
                 summary.outputs["recording"] = str(cfg.recording)
             frames = assemble_frames(
                 read, spec.name, report=accounting, start_ns=start_ns, stop_ns=stop_ns
             )
             for n, (frame, read_s) in enumerate(_timed(frames)):
                 if n % cfg.every:
-                    if rec is not None:
-                        rec.frame(frame.left_timestamp_ns)
+                    outputs.skip(frame)
                     continue
                 times = {s: 0.0 for s in STAGES}
                 times["read"] = read_s
@@ -707,31 +456,7 @@ def _predict_source(
                     calib, summary.calibration = fit_calibration(
                         calib, calib_from, (w, h), scale=cfg.scale_calibration, where=spec.paths[0]
                     )
-                inputs = _frame_inputs(frame, calib, pred.inputs, pred.size, cfg.completion, times)
-                t0 = time.perf_counter()
-                logits = pred(inputs)
-                h, w = frame.left.shape[:2]
-                mask = logits_to_classes(logits, (h, w))[0].numpy().astype(np.uint8)
-                times["model"] = time.perf_counter() - t0
-                if on_frame is not None:
-                    record = PredictFrame(
-                        spec.name, frame.timestamp_ns, frame.left_timestamp_ns, inputs, mask, times
-                    )
-                    on_frame(record)
-                t1 = time.perf_counter()
-                rel = Path("masks") / spec.name / f"{frame.timestamp_ns}.png"
-                _atomic_write(cfg.out / rel, _png(encode_mask_palette(mask)))
-                summary.outputs.setdefault("masks", str(rel.parent))
-                drawn = overlay_image(frame.left, mask) if cfg.overlay or rec else None
-                if cfg.overlay and drawn is not None:
-                    if video is None:
-                        name = Path("overlay") / f"{spec.name}.mp4"
-                        video = _Video(cfg.out / name, LIDAR_HZ / cfg.every)
-                        summary.outputs["overlay"] = str(name)
-                    video.add(drawn, frame.left_timestamp_ns)
-                if rec is not None:
-                    rec.frame(frame.left_timestamp_ns, mask, drawn)
-                times["write"] = time.perf_counter() - t1
+                _predict_frame(frame, calib, pred, outputs, times, on_frame)
                 for s in STAGES:
                     report.latency_s[s].append(times[s])
                 summary.frames += 1
@@ -740,11 +465,11 @@ def _predict_source(
                 summary.last_ns = frame.timestamp_ns
                 bar.update(1)
     finally:
-        if video is not None:
-            video.close()
+        if outputs.video is not None:
+            outputs.video.close()
         summary.accounting = accounting.to_dict()
-        if rec is not None:
-            summary.recording = {"copied": rec.copied, "masks": rec.masks}
+        if outputs.rec is not None:
+            summary.recording = {"copied": outputs.rec.copied, "masks": outputs.rec.masks}
 
 
 def _check_recordable(specs: Sequence[SourceSpec], path: Path) -> None:
