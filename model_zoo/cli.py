@@ -20,7 +20,7 @@ from typing import Any
 from model_zoo import demo
 from model_zoo.errors import require_models_extra
 from tomd_datasets import cli as data_cli
-from tomd_datasets.cliargs import add_topic_args, size, topic_map
+from tomd_datasets.cliargs import add_recording_args, size, topic_map
 from tomd_datasets.errors import ConfigError
 from tomd_datasets.illumination import LOW_MAX_LUX, MEDIUM_MAX_LUX
 
@@ -108,6 +108,13 @@ def _train_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         "torch .pth/.bin state dict of the plain timm/torchvision model; its classifier is "
         "ignored, every other tensor must fit); implies --pretrained-backbone",
     )
+    _train_recipe_args(p)
+    _train_run_args(p)
+    p.set_defaults(func=_cmd_train)
+
+
+def _train_recipe_args(p: argparse.ArgumentParser) -> None:
+    """The optimisation and augmentation options of ``tomd train`` (the paper's recipe)."""
     p.add_argument("--epochs", type=int, default=50, help="passes over the split (default 50)")
     p.add_argument("--max-steps", type=int, help="stop after this many steps in total")
     p.add_argument("--batch-size", type=int, default=40, help="global batch (default 40)")
@@ -126,6 +133,10 @@ def _train_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     )
     p.add_argument("--no-gain", action="store_true", help="no brightness augmentation")
     p.add_argument("--seed", type=int, default=0, help="init, order and augmentation seed")
+
+
+def _train_run_args(p: argparse.ArgumentParser) -> None:
+    """Where and how ``tomd train`` runs: workers, device, precision, checkpoints."""
     p.add_argument("--workers", type=int, default=0, help="DataLoader workers (default 0)")
     p.add_argument("--device", help="cpu, cuda, cuda:1 (default: GPU if any)")
     p.add_argument(
@@ -139,7 +150,6 @@ def _train_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoints/last.pt")
     p.add_argument("--limit", type=int, help="only the first N frames (smoke tests)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=_cmd_train)
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
@@ -346,22 +356,7 @@ def _predict_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     p.add_argument(
         "--end", type=_seconds_arg, metavar="S", help="up to S seconds after the recording starts"
     )
-    p.add_argument(
-        "--calib",
-        type=Path,
-        metavar="FILE",
-        help="calibration for every source (default: as tomd convert finds it)",
-    )
-    p.add_argument(
-        "--scale-calib", action="store_true", help="rescale K to the images' size when it differs"
-    )
-    p.add_argument(
-        "--completion",
-        choices=["fast", "multiscale"],
-        default="fast",
-        help="IP_Basic variant for D_d (default fast, as tomd convert)",
-    )
-    add_topic_args(p)
+    add_recording_args(p, annotations=False)
     p.add_argument("--no-overlay", action="store_true", help="no overlay video")
     p.add_argument(
         "--recording",

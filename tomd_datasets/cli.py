@@ -20,7 +20,13 @@ from dataclasses import replace
 from pathlib import Path
 
 from tomd_datasets import __version__
-from tomd_datasets.cliargs import EXIT_BAD_INPUT, add_topic_args, size, topic_map
+from tomd_datasets.cliargs import (
+    EXIT_BAD_INPUT,
+    add_recording_args,
+    add_topic_args,
+    size,
+    topic_map,
+)
 from tomd_datasets.dataset import cli as dataset_cli
 from tomd_datasets.errors import TomdError
 
@@ -221,24 +227,8 @@ def _view_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     p.add_argument("--serve", action="store_true", help="serve the web viewer on loopback")
     p.add_argument("--port", type=int, help="web viewer port with --serve (default 9090, Rerun's)")
     p.add_argument("--every", type=int, default=1, help="log every Nth frame (default 1)")
-    p.add_argument(
-        "--annotations",
-        type=Path,
-        metavar="DIR",
-        help="a recording's masks (default: annotations/<sequence>/ beside it, as tomd convert)",
-    )
-    p.add_argument("--calib", type=Path, metavar="FILE", help="a recording's calibration")
-    p.add_argument(
-        "--scale-calib", action="store_true", help="rescale K to the images' size when it differs"
-    )
-    p.add_argument(
-        "--completion",
-        choices=["fast", "multiscale"],
-        default="fast",
-        help="IP_Basic variant for a recording's D_d (default fast, as tomd convert)",
-    )
     p.add_argument("--revision", help="Hub revision of a repository")
-    add_topic_args(p)
+    add_recording_args(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_view)
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from tomd_datasets.cliargs import add_topic_args, topic_map
+from tomd_datasets.cliargs import add_recording_args, topic_map
 from tomd_datasets.dataset import schema
 from tomd_datasets.dataset._errors import ValidationFailedError
 from tomd_datasets.errors import ConfigError
@@ -71,6 +71,27 @@ def _convert_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="ROS1 bags, MCAP files, ROS2 bag folders, released sequence folders, or folders "
         "holding them (none with --publish)",
     )
+    _convert_work_args(p)
+    p.add_argument(
+        "--out", type=Path, default=Path("tomd"), help="repository folder (default ./tomd)"
+    )
+    add_recording_args(p)
+    _convert_split_args(p)
+    p.add_argument("--license", default="unknown", help="the card's licence field (Hub id)")
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace a different conversion in --out"
+    )
+    p.add_argument(
+        "--keep-work",
+        action="store_true",
+        help=f"keep the work folder OUT/{schema.WORK_DIR} (plan, shard reports)",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=_cmd_convert)
+
+
+def _convert_work_args(p: argparse.ArgumentParser) -> None:
+    """How ``tomd convert``'s shards run: engine, cluster, scheduler arrays, workers, windows."""
     p.add_argument(
         "--publish",
         type=Path,
@@ -98,29 +119,23 @@ def _convert_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "must be on storage every node sees",
     )
     p.add_argument(
-        "--out", type=Path, default=Path("tomd"), help="repository folder (default ./tomd)"
+        "--num-proc",
+        type=int,
+        default=1,
+        help="local worker processes (default 1); with --engine ray and no --address, the "
+        "CPUs of the private Ray cluster",
     )
     p.add_argument(
-        "--annotations",
-        type=Path,
-        metavar="DIR",
-        help="masks named by the left image's timestamp (ns): DIR/<sequence>/<ts>.png or a flat "
-        "DIR (default: annotations/<sequence>/ beside or above each source, as tomd synth writes)",
+        "--window",
+        type=float,
+        default=30.0,
+        metavar="SECONDS",
+        help="time window of one shard of work (default 30 s); files are cut per window",
     )
-    p.add_argument(
-        "--calib",
-        type=Path,
-        metavar="FILE",
-        help="calibration for every source (default: a released folder's calibration.txt, a "
-        "calibration.txt beside or above a bag, else the published rig)",
-    )
-    p.add_argument(
-        "--scale-calib",
-        action="store_true",
-        help="rescale K to the images' size when the calibration is for another size "
-        "(default: a size mismatch is an error)",
-    )
-    add_topic_args(p)
+
+
+def _convert_split_args(p: argparse.ArgumentParser) -> None:
+    """What ``tomd convert`` writes: configs and how frames are assigned to splits."""
     p.add_argument(
         "--configs",
         type=_configs,
@@ -144,43 +159,12 @@ def _convert_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "test or skip), e.g. places along the route for a split without leaks",
     )
     p.add_argument(
-        "--completion",
-        choices=["fast", "multiscale"],
-        default="fast",
-        help="IP_Basic variant for D_d (default fast, as in the paper)",
-    )
-    p.add_argument(
         "--empty-splits",
         choices=["error", "omit"],
         default="error",
         help="an annotated lux split (test_low/medium/high) with no frames: fail (default) or "
         "leave it out with a note in the card",
     )
-    p.add_argument(
-        "--num-proc",
-        type=int,
-        default=1,
-        help="local worker processes (default 1); with --engine ray and no --address, the "
-        "CPUs of the private Ray cluster",
-    )
-    p.add_argument(
-        "--window",
-        type=float,
-        default=30.0,
-        metavar="SECONDS",
-        help="time window of one shard of work (default 30 s); files are cut per window",
-    )
-    p.add_argument("--license", default="unknown", help="the card's licence field (Hub id)")
-    p.add_argument(
-        "--overwrite", action="store_true", help="replace a different conversion in --out"
-    )
-    p.add_argument(
-        "--keep-work",
-        action="store_true",
-        help=f"keep the work folder OUT/{schema.WORK_DIR} (plan, shard reports)",
-    )
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.set_defaults(func=_cmd_convert)
 
 
 def _cmd_convert(args: argparse.Namespace) -> int:
