@@ -16,6 +16,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import model_zoo
 from model_zoo.errors import require_models_extra
 from tomd_datasets.cliargs import size
 from tomd_datasets.illumination import ILLUMINATION_LEVELS, UNKNOWN_LEVEL
@@ -57,9 +58,14 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         help="train on random WxH crops, redrawn while one class covers > 75%% of one "
         "(default 160x96; models are scored on whole frames)",
     )
-    p.add_argument("--epochs", type=int, default=_DEMO_EPOCHS, help=f"default {_DEMO_EPOCHS}")
-    p.add_argument("--batch-size", type=int, default=8, help="default 8")
-    p.add_argument("--lr", type=float, default=0.01, help="default 0.01 (tiny models from scratch)")
+    _world_args(p)
+    _training_args(p)
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=_cmd_demo)
+
+
+def _world_args(p: argparse.ArgumentParser) -> None:
+    """The synthetic world and its split: sequence length, camera size, the test stretch."""
     p.add_argument(
         "--duration",
         type=float,
@@ -84,6 +90,10 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         metavar="WxH",
         help="synthetic camera resolution (default 320x180)",
     )
+
+
+def _training_args(p: argparse.ArgumentParser) -> None:
+    """Which models the demo trains, and how long."""
     p.add_argument(
         "--models",
         type=lambda s: tuple(m.strip() for m in s.split(",") if m.strip()),
@@ -91,8 +101,9 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         metavar="A,B,...",
         help=f"registry names to train and compare (default {','.join(_DEMO_MODELS)})",
     )
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.set_defaults(func=_cmd_demo)
+    p.add_argument("--epochs", type=int, default=_DEMO_EPOCHS, help=f"default {_DEMO_EPOCHS}")
+    p.add_argument("--batch-size", type=int, default=8, help="default 8")
+    p.add_argument("--lr", type=float, default=0.01, help="default 0.01 (tiny models from scratch)")
 
 
 #: Demo training length: enough for the tiny models to converge on ~170 frames.
@@ -136,102 +147,134 @@ def _datasets_bars_off() -> Iterator[None]:
 
 
 def _run_demo(args: argparse.Namespace) -> int:
-    # heavy: torch (the zoo, training), datasets and pyarrow (conversion), numpy and
-    # rosbags (synthesis)
-    import model_zoo
-    from model_zoo.benchmark import (
-        TrainConfig,
-        evaluate_model,
-        format_result,
-        train,
-        write_leaderboard_site,
-        write_model_card,
-        write_result,
-    )
-    from model_zoo.benchmark.leaderboard import Leaderboard, load_results
-    from tomd_datasets.dataset import ConvertOptions, convert
-    from tomd_datasets.synth.world import SynthConfig
-    from tomd_datasets.synth.writers import SynthOptions, write_synth
-
     t0 = time.perf_counter()
     out: Path = args.out
     for name in args.models:
         model_zoo.get_model_spec(name)  # unknown names fail before any work
+    steps = 3 + len(args.models)
+    cfg = _synthesise(args, steps)
+    repo = _convert(
+        out,
+        _leakfree_splits(cfg, out / "splits.csv", args.test_m, args.buffer_m),
+        steps,
+        args.quiet,
+    )
+    results: list[Path] = []
+    for i, name in enumerate(args.models):
+        results.append(_train_and_score(name, f"[{3 + i}/{steps}]", args, cfg.image_size, repo))
+    print(f"[{steps}/{steps}] leaderboard and figures")
+    _leaderboard(out, results)
+    figures = _demo_figures(out, repo, results, cfg.image_size)
+    print(f"  figures: {', '.join(str(f) for f in figures)}")
+    took = time.perf_counter() - t0
+    print(f"done in {took:.0f} s: data in {out}, leaderboard in {out / 'leaderboard'}")
+    return 0
+
+
+def _synthesise(args: argparse.Namespace, steps: int) -> Any:
+    """Step 1: the synthetic world's bags, masks and released folders under ``args.out``."""
+    # heavy: numpy, rosbags, cv2 (synthesis)
+    from tomd_datasets.synth.world import SynthConfig
+    from tomd_datasets.synth.writers import SynthOptions, write_synth
+
     cfg = SynthConfig(
         seed=args.seed, duration_s=args.duration, lidar_hz=_DEMO_HZ, camera_hz=_DEMO_HZ
     )
     if args.image_size is not None:
         cfg = replace(cfg, image_size=args.image_size)
     cfg = cfg.validated()
-    steps = 3 + len(args.models)
+    out = args.out
     print(f"[1/{steps}] synthesising {cfg.sequences} sequences x {cfg.duration_s:g} s into {out}")
     for s in write_synth(out, cfg, SynthOptions(overwrite=True), progress=not args.quiet):
         lux = f"lux {s.lux_min:.2f}..{s.lux_max:.1f}"
         print(f"  {s.name}: {s.lidar_frames} frames, {s.masks} masks, {lux}")
-    splits = _leakfree_splits(cfg, out / "splits.csv", args.test_m, args.buffer_m)
+    return cfg
+
+
+def _convert(out: Path, splits: Path, steps: int, quiet: bool) -> Path:
+    """Step 2: the bags as a dataset repository ``out/tomd``, split by ``splits``."""
+    from tomd_datasets.dataset import ConvertOptions, convert  # heavy: datasets, pyarrow
+
     repo = out / "tomd"
     print(f"[2/{steps}] converting the bags into a dataset repository at {repo}")
     result = convert(
         [out / "bags"],
         repo,
-        ConvertOptions(splits=splits, overwrite=True, progress=not args.quiet),
+        ConvertOptions(splits=splits, overwrite=True, progress=not quiet),
     )
     print("  " + result.summary().replace("\n", "\n  "))
-    results: list[Path] = []
-    for i, name in enumerate(args.models):
-        stored = args.size or cfg.image_size
-        seen = f"{stored[0]}x{stored[1]}" + (
-            f" ({args.crop[0]}x{args.crop[1]} crops)" if args.crop else ""
-        )
-        print(
-            f"[{3 + i}/{steps}] training {name} (tiny) at {seen}, "
-            f"{args.epochs} epochs, then evaluating it on the test split"
-        )
-        run = train(
-            TrainConfig(
-                model=name,
-                data=str(repo),
-                out=out / "runs" / name,
-                size=args.size,
-                crop=args.crop,
-                tiny=True,
-                epochs=args.epochs,
-                batch_size=args.batch_size,
-                lr=args.lr,
-                seed=args.seed,
-                progress=not args.quiet,
-            )
-        )
-        run.model.save_pretrained(out / "models" / name)
-        print(
-            f"  {run.steps} steps in {run.seconds:.0f} s, loss {run.losses[0]:.3f} -> "
-            f"{run.losses[-1]:.3f}; saved to {out / 'models' / name}"
-        )
-        res = evaluate_model(
-            run.model,
-            str(repo),
-            input_size=args.size,
-            weights=str(out / "models" / name),
-            save_predictions=out / "predictions" / name,
+    return repo
+
+
+def _train_and_score(
+    name: str, step: str, args: argparse.Namespace, stored: tuple[int, int], repo: Path
+) -> Path:
+    """Train model ``name`` (tiny), save it, score it on the test split; its result file."""
+    # heavy: torch (training and evaluation)
+    from model_zoo.benchmark import (
+        TrainConfig,
+        evaluate_model,
+        format_result,
+        train,
+        write_model_card,
+        write_result,
+    )
+
+    out: Path = args.out
+    size = args.size or stored
+    seen = f"{size[0]}x{size[1]}" + (f" ({args.crop[0]}x{args.crop[1]} crops)" if args.crop else "")
+    print(
+        f"{step} training {name} (tiny) at {seen}, {args.epochs} epochs, "
+        "then evaluating it on the test split"
+    )
+    run = train(
+        TrainConfig(
+            model=name,
+            data=str(repo),
+            out=out / "runs" / name,
+            size=args.size,
+            crop=args.crop,
+            tiny=True,
+            epochs=args.epochs,
+            batch_size=args.batch_size,
+            lr=args.lr,
+            seed=args.seed,
             progress=not args.quiet,
         )
-        print("  " + format_result(res).replace("\n", "\n  "))
-        results.append(write_result(res, out / "results" / f"{name}.json"))
-        write_model_card(
-            run.model, res, out / "models" / name, training_data="tomd demo: synthetic TOMD, train"
-        )
-    print(f"[{steps}/{steps}] leaderboard and figures")
+    )
+    run.model.save_pretrained(out / "models" / name)
+    print(
+        f"  {run.steps} steps in {run.seconds:.0f} s, loss {run.losses[0]:.3f} -> "
+        f"{run.losses[-1]:.3f}; saved to {out / 'models' / name}"
+    )
+    res = evaluate_model(
+        run.model,
+        str(repo),
+        input_size=args.size,
+        weights=str(out / "models" / name),
+        save_predictions=out / "predictions" / name,
+        progress=not args.quiet,
+    )
+    print("  " + format_result(res).replace("\n", "\n  "))
+    path = write_result(res, out / "results" / f"{name}.json")
+    write_model_card(
+        run.model, res, out / "models" / name, training_data="tomd demo: synthetic TOMD, train"
+    )
+    return path
+
+
+def _leaderboard(out: Path, results: list[Path]) -> None:
+    """The last step's tables: ``out/leaderboard`` (Markdown, CSV, the page), printed too."""
+    # heavy: torch (the benchmark package)
+    from model_zoo.benchmark import write_leaderboard_site
+    from model_zoo.benchmark.leaderboard import Leaderboard, load_results
+
     board = Leaderboard(load_results(results))
     board.write(out / "leaderboard")
     print(f"  leaderboard page: {write_leaderboard_site(results, out / 'leaderboard')}")
     print(board.table4())
     print()
     print(board.table3())
-    figures = _demo_figures(out, repo, results, cfg.image_size)
-    print(f"  figures: {', '.join(str(f) for f in figures)}")
-    took = time.perf_counter() - t0
-    print(f"done in {took:.0f} s: data in {out}, leaderboard in {out / 'leaderboard'}")
-    return 0
 
 
 def _leakfree_splits(cfg: Any, path: Path, test_m: float, buffer_m: float) -> Path:
