@@ -1,19 +1,26 @@
-"""Helpers shared by the benchmark scripts: a realistic synthetic scan and timing.
+"""Helpers shared by the benchmark scripts: a realistic synthetic scan, timing, peak memory.
 
 Nothing here is imported by the package or the tests.
 """
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
 import time
 import tracemalloc
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["median_ms", "ouster_scan", "peak_memory_mib"]
+__all__ = ["median_ms", "ouster_scan", "peak_memory_mib", "peak_rss_of_child"]
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def ouster_scan(
@@ -82,3 +89,59 @@ def peak_memory_mib(fn: Callable[[], Any]) -> float:
     finally:
         tracemalloc.stop()
     return peak / 2**20
+
+
+#: Run first in a measuring child: ``_status(key)`` reads ``/proc/self/status`` (bytes), and
+#: a daemon thread samples the peak ``RssAnon`` every 20 ms into ``_peak["anon"]``.
+_CHILD_PRELUDE = r"""
+import json, sys, threading, time
+from pathlib import Path
+
+def _status(key):
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(key + ":"):
+            return int(line.split()[1]) * 1024
+    return 0
+
+_peak = {"anon": 0}
+_stop = threading.Event()
+def _sample():
+    while not _stop.is_set():
+        _peak["anon"] = max(_peak["anon"], _status("RssAnon"))
+        time.sleep(0.02)
+threading.Thread(target=_sample, daemon=True).start()
+result = {}
+"""
+#: Run last: the body's ``result`` and the two peaks, as one JSON line.
+_CHILD_EPILOGUE = r"""
+_stop.set()
+print(json.dumps({**result, "vmhwm": _status("VmHWM"), "rss_anon_peak": _peak["anon"]}))
+"""
+
+
+def peak_rss_of_child(body: str, args: Sequence[str]) -> dict[str, Any]:
+    """Run ``body`` in a fresh interpreter and report its peak memory (Linux).
+
+    ``body`` is Python source that reads its arguments from ``sys.argv[1:]``
+    (``args``) and may put JSON-able values in the dict ``result``. The child
+    reports ``vmhwm`` (its peak resident set, ``VmHWM`` from ``/proc/self/status``;
+    not ``ru_maxrss``, which a child inherits across ``exec``) and
+    ``rss_anon_peak`` (the peak ``RssAnon``, sampled every 20 ms: the heap,
+    without file-backed pages of memory-mapped files, which the kernel can
+    drop at will), in bytes, beside ``result``'s keys. The repository is on
+    the child's ``PYTHONPATH``.
+
+    Raises:
+        SystemExit: the child failed (with the end of its stderr).
+    """
+    env = dict(
+        os.environ,
+        PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])),
+    )
+    source = _CHILD_PRELUDE + body + _CHILD_EPILOGUE
+    done = subprocess.run(
+        [sys.executable, "-c", source, *args], env=env, capture_output=True, text=True, check=False
+    )
+    if done.returncode != 0:
+        raise SystemExit(f"measured child {list(args)} failed:\n{done.stderr[-3000:]}")
+    return dict(json.loads(done.stdout.strip().splitlines()[-1]))

@@ -1,10 +1,8 @@
 """Peak memory of ``tomd convert`` on a bag 1x and 4x as long: it should stay flat.
 
 Each conversion runs in a fresh subprocess that reports its own ``VmHWM`` (peak
-resident set, from ``/proc/self/status``; not ``ru_maxrss``, which a child
-inherits across ``exec``) and, sampled every 20 ms by a thread, its peak
-``RssAnon`` (heap, without the file-backed pages of memory-mapped Arrow and
-Parquet files, which the kernel can drop at will). One sequence of 320x180
+resident set) and peak ``RssAnon`` (heap, without the file-backed pages of
+memory-mapped Arrow and Parquet files), as ``_util.peak_rss_of_child`` measures. One sequence of 320x180
 images and a 32x512 LiDAR, ``--seconds`` long (default 32, so that the 1x files already hold full 32-row groups) and four times that.
 
     python benchmarks/bench_convert_memory.py [--seconds 32]
@@ -13,47 +11,27 @@ images and a 32x512 LiDAR, ``--seconds`` long (default 32, so that the 1x files 
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import subprocess
 import sys
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _util import peak_rss_of_child
+
+from tomd_datasets.synth.world import SynthConfig
+from tomd_datasets.synth.writers import SynthOptions, write_synth
 
 _CHILD = r"""
-import json, sys, threading, time
-from pathlib import Path
-
-def status(key):
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith(key + ":"):
-            return int(line.split()[1]) * 1024
-    return 0
-
-peak = {"anon": 0}
-stop = threading.Event()
-def sample():
-    while not stop.is_set():
-        peak["anon"] = max(peak["anon"], status("RssAnon"))
-        time.sleep(0.02)
-threading.Thread(target=sample, daemon=True).start()
 from tomd_datasets.dataset import ConvertOptions, convert
 res = convert([sys.argv[1]], sys.argv[2], ConvertOptions(
     configs=("sequences",), explicit_configs=True, progress=False, window_s=5.0))
-stop.set()
-n = sum(v["num_examples"] for v in res.info["configs"]["sequences"]["splits"].values())
-print(json.dumps({"frames": n, "vmhwm": status("VmHWM"), "rss_anon_peak": peak["anon"]}))
+result["frames"] = sum(
+    v["num_examples"] for v in res.info["configs"]["sequences"]["splits"].values())
 """
 
 
 def synth(out: Path, seconds: float) -> Path:
-    from dataclasses import replace
-
-    from tomd_datasets.synth.world import SynthConfig
-    from tomd_datasets.synth.writers import SynthOptions, write_synth
-
     cfg = replace(
         SynthConfig(),
         sequences=1,
@@ -68,15 +46,7 @@ def synth(out: Path, seconds: float) -> Path:
 
 
 def measure(bag: Path, out: Path) -> dict[str, int]:
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    res = subprocess.run(
-        [sys.executable, "-c", _CHILD, str(bag), str(out)],
-        env=env,
-        check=True,
-        capture_output=True,
-        text=True,
-    )
-    return dict(json.loads(res.stdout.strip().splitlines()[-1]))
+    return peak_rss_of_child(_CHILD, [str(bag), str(out)])
 
 
 def main() -> int:

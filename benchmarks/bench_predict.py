@@ -15,8 +15,7 @@ On ROS1 bags written here (an OS1-128 sweep of 128x2048 points, ray-cast by
   from fp32's on the other half (IoU of the two);
 * peak memory of ``tomd predict`` (with ``--recording``) on a recording 1x and 4x
   as long: each run in a fresh subprocess that reports its own ``VmHWM`` (peak
-  resident set, ``/proc/self/status``) and, sampled every 20 ms, its peak
-  ``RssAnon``. The 1x run is 50 frames: libx264 holds up to its lookahead (40
+  resident set) and peak ``RssAnon`` (``_util.peak_rss_of_child``). The 1x run is 50 frames: libx264 holds up to its lookahead (40
   frames by default) for the overlay video, so the resident set rises over the
   first ~50 frames and is flat after (it is flat from the start with
   ``--no-overlay``).
@@ -37,7 +36,6 @@ import argparse
 import contextlib
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -45,45 +43,33 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
+
+import model_zoo
+from model_zoo import from_pretrained
+from model_zoo.export import export_onnx
+from model_zoo.predict import PredictConfig, predict
+from tomd_datasets.labels import load_mask
+from tomd_datasets.sources import OUSTER_DTYPE, Stream
+from tomd_datasets.synth.writers import BagSink
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _util import ouster_scan
+from _util import ouster_scan, peak_rss_of_child
 
 MODEL = "dmf_mixed_rgb_rgdd"
 SIZES = ((640, 360), (1920, 1080))
 STAGES = ("read", "sparse_depth", "dense_depth", "inputs", "model", "write")
 
 _CHILD = r"""
-import json, sys, threading, time
-from pathlib import Path
-
-def status(key):
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith(key + ":"):
-            return int(line.split()[1]) * 1024
-    return 0
-
-peak = {"anon": 0}
-stop = threading.Event()
-def sample():
-    while not stop.is_set():
-        peak["anon"] = max(peak["anon"], status("RssAnon"))
-        time.sleep(0.02)
-threading.Thread(target=sample, daemon=True).start()
 import torch
 torch.set_num_threads(int(sys.argv[1]))
 from model_zoo.cli import main
-rc = main(sys.argv[2:])
-stop.set()
-print(json.dumps({"rc": rc, "vmhwm": status("VmHWM"), "rss_anon_peak": peak["anon"]}))
+result["rc"] = main(sys.argv[2:])
 """
 
 
 def write_bag(path: Path, frames: int, size: tuple[int, int]) -> Path:
     """``frames`` sweeps at 10 Hz, each with a left image of ``size`` 2 ms later."""
-    from tomd_datasets.sources import OUSTER_DTYPE, Stream
-    from tomd_datasets.synth.writers import BagSink
-
     w, h = size
     yy, xx = np.mgrid[0:h, 0:w]
     base = np.stack([xx * 255 // w, yy * 255 // h, (xx + yy) * 255 // (w + h)], -1)
@@ -104,10 +90,6 @@ def write_bag(path: Path, frames: int, size: tuple[int, int]) -> Path:
 
 
 def make_weights(out: Path) -> Path:
-    import torch
-
-    import model_zoo
-
     torch.manual_seed(0)
     kwargs = dict(model_zoo.get_model_spec(MODEL).tiny_kwargs)
     model_zoo.create_model(MODEL, **kwargs).save_pretrained(out)
@@ -128,8 +110,6 @@ def _summary(report: Any) -> dict[str, Any]:
 
 
 def _masks(folder: Path) -> dict[str, np.ndarray]:
-    from tomd_datasets.labels import load_mask
-
     return {p.name: load_mask(p) for p in sorted(folder.rglob("*.png"))}
 
 
@@ -141,6 +121,7 @@ def _iou(a: dict[str, np.ndarray], b: dict[str, np.ndarray], keys: list[str]) ->
 
 def quantise(fp32: Path, out: Path, feeds: list[dict[str, np.ndarray]]) -> Path:
     """ONNX Runtime static int8 (QDQ, per-channel weights), calibrated on ``feeds``."""
+    # only with --int8: the quantisation tools are not needed otherwise
     from onnxruntime.quantization import (
         CalibrationDataReader,
         QuantFormat,
@@ -172,10 +153,6 @@ def quantise(fp32: Path, out: Path, feeds: list[dict[str, np.ndarray]]) -> Path:
 
 
 def speed(work: Path, frames: int, size: tuple[int, int], int8: bool) -> dict[str, Any]:
-    from model_zoo import from_pretrained
-    from model_zoo.export import export_onnx
-    from model_zoo.predict import PredictConfig, predict
-
     w, h = size
     bag = write_bag(work / f"speed-{w}x{h}.bag", frames, size)
     weights = work / "model"
@@ -234,16 +211,9 @@ def memory(work: Path, frames: int, threads: int) -> list[dict[str, Any]]:
             "--quiet",
         ]
         start = time.perf_counter()
-        done = subprocess.run(
-            [sys.executable, "-c", _CHILD, str(threads), *argv],
-            capture_output=True,
-            text=True,
-            check=False,
-            env=os.environ.copy(),
-        )
-        if done.returncode != 0:
-            raise SystemExit(f"tomd predict on {bag} failed:\n{done.stderr[-3000:]}")
-        got = json.loads(done.stdout.strip().splitlines()[-1])
+        got = peak_rss_of_child(_CHILD, [str(threads), *argv])
+        if got["rc"] != 0:
+            raise SystemExit(f"tomd predict on {bag} exited {got['rc']}")
         out.append(
             {
                 "frames": n,
@@ -310,8 +280,6 @@ def main() -> int:
     p.add_argument("--json", type=Path, help="also write the figures here")
     p.add_argument("--work", type=Path, help="keep the bags and outputs here")
     args = p.parse_args()
-
-    import torch
 
     torch.set_num_threads(args.threads)
     counts = (4, 2) if args.quick else tuple(args.frames)
