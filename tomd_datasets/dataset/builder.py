@@ -1,11 +1,12 @@
-"""The ``datasets`` builder that defines a TOMD row, one shard of frames at a time.
+"""What a TOMD row is, and how one shard of frames becomes rows.
 
 A *shard* is one sequence's LiDAR frames in one time window. Turning a shard
 into rows is a pure function, :func:`generate_rows`, of a :class:`ShardSpec`
 (the source, the window, the settings): the same spec gives the same rows in
 the same order on any machine. ``tomd convert`` runs it per shard
-(:mod:`.shard`) and writes the rows with :func:`row_features`, the features
-:class:`TomdFrames` declares, so the builder stays the definition of a row.
+(:mod:`.shard`) and writes the rows with :func:`row_features`; this module is
+the one definition of a row (a ``datasets`` user gets the rows by converting
+with ``tomd convert`` and loading the folder with ``datasets.load_dataset``).
 
 Per frame (see :func:`frame_row`): D_s = ``project_to_depth(cloud, calib)``,
 D_d = IP_Basic ``fill_in_fast`` (or ``fill_in_multiscale``), both stored as
@@ -38,20 +39,18 @@ from tomd_datasets.dataset import schema
 from tomd_datasets.dataset._depth import depth_to_png_units
 from tomd_datasets.errors import AnnotationError, DatasetError, DecodeError
 from tomd_datasets.frames import Frame, FrameReport, FrameTolerances, match_annotations
+from tomd_datasets.labels import illumination_index, load_mask
 from tomd_datasets.rig import Calibration, parse_calibration
 from tomd_datasets.sources.base import SourceSpec
 from tomd_datasets.sources.records import CameraImage
 from tomd_datasets.sources.topicmap import TopicMap
 
 __all__ = [
-    "FRAMES_SPLIT",
     "PNG_SETTINGS",
     "FrameSettings",
     "PngSetting",
     "ShardReport",
     "ShardSpec",
-    "TomdFrames",
-    "TomdFramesConfig",
     "dense_depth",
     "encode_depth_png",
     "encode_png",
@@ -61,12 +60,6 @@ __all__ = [
     "row_features",
     "sparse_depth",
 ]
-
-#: The one split of the frames builder.
-FRAMES_SPLIT = "frames"
-#: Rows ``datasets`` buffers per worker before writing (bounded memory: a
-#: full-size row is ~5-10 MB of PNGs).
-WRITER_BATCH_SIZE = 16
 
 
 @dataclass(frozen=True)
@@ -342,6 +335,72 @@ def dense_depth(
     return fill(sparse, max_depth=max_depth_m)
 
 
+def _mask_png(mask_path: Path, frame: Frame) -> dict[str, Any]:
+    """The annotation as the stored mask PNG, checked against the left image's size.
+
+    Raises:
+        AnnotationError: the mask does not decode or is not the left image's size.
+    """
+    h, w = frame.left_image.height, frame.left_image.width
+    mask = load_mask(mask_path)
+    if mask.shape[:2] != (h, w):
+        raise AnnotationError(
+            f"{mask_path}: mask is {mask.shape[1]}x{mask.shape[0]} but the left image "
+            f"of frame {frame.timestamp_ns} in {frame.sequence} is {w}x{h}"
+        )
+    return {"bytes": encode_png(mask.view(np.uint8), "mask"), "path": None}
+
+
+def _camera_columns(
+    frame: Frame, settings: FrameSettings, pass_through: dict[str, int] | None
+) -> dict[str, Any]:
+    """The left and right image columns (right ones null unless stored); counts pass-through."""
+    row: dict[str, Any] = {}
+    row[schema.LEFT], passed = _camera_image(frame.left_image, settings)
+    row[schema.RIGHT_TIMESTAMP] = None
+    row[schema.RIGHT] = None
+    if pass_through is not None:
+        pass_through[schema.LEFT] = pass_through.get(schema.LEFT, 0) + int(passed)
+    if settings.right and frame.right_image is not None:
+        row[schema.RIGHT_TIMESTAMP] = frame.right_timestamp_ns
+        row[schema.RIGHT], passed = _camera_image(frame.right_image, settings)
+        if pass_through is not None:
+            pass_through[schema.RIGHT] = pass_through.get(schema.RIGHT, 0) + int(passed)
+            stored = f"{schema.RIGHT}_stored"
+            pass_through[stored] = pass_through.get(stored, 0) + 1
+    return row
+
+
+def _sensor_columns(frame: Frame) -> dict[str, Any]:
+    """The GNSS, IMU and cmd_vel columns (null where the frame has none)."""
+    g, imu, cmd = frame.gnss, frame.imu, frame.cmd_vel
+    return {
+        schema.GNSS: None
+        if g is None
+        else {
+            "latitude": float(g.latitude),
+            "longitude": float(g.longitude),
+            "altitude": float(g.altitude),
+            "status": int(g.status),
+            "covariance_type": int(g.covariance_type),
+            "covariance": _vec(
+                tuple(g.covariance)[:9] if len(g.covariance) >= 9 else (0.0,) * 9,
+                schema.GNSS_COVARIANCE_KEYS,  # type: ignore[arg-type]
+            ),
+        },
+        schema.IMU: None
+        if imu is None
+        else {
+            "orientation": _vec(imu.orientation, "xyzw"),
+            "angular_velocity": _vec(imu.angular_velocity, "xyz"),
+            "linear_acceleration": _vec(imu.linear_acceleration, "xyz"),
+        },
+        schema.CMD_VEL: None
+        if cmd is None
+        else {"linear": _vec(cmd.linear, "xyz"), "angular": _vec(cmd.angular, "xyz")},
+    }
+
+
 def frame_row(
     frame: Frame,
     calib: Calibration,
@@ -361,20 +420,9 @@ def frame_row(
         AnnotationError: the mask does not decode or is not the left image's size.
         GeometryError: projection / completion got bad input.
     """
-    from tomd_datasets.labels import illumination_index, load_mask
-
-    h, w = frame.left_image.height, frame.left_image.width
     sparse = sparse_depth(frame, calib)
     dense = dense_depth(sparse, settings.completion, settings.max_depth_m)
-    mask_png: dict[str, Any] | None = None
-    if mask_path is not None:
-        mask = load_mask(mask_path)
-        if mask.shape[:2] != (h, w):
-            raise AnnotationError(
-                f"{mask_path}: mask is {mask.shape[1]}x{mask.shape[0]} but the left image "
-                f"of frame {frame.timestamp_ns} in {frame.sequence} is {w}x{h}"
-            )
-        mask_png = {"bytes": encode_png(mask.view(np.uint8), "mask"), "path": None}
+    mask_png = None if mask_path is None else _mask_png(mask_path, frame)
     # classify the lux as stored (float32), so that a reader recomputing the
     # level from the column never disagrees at a bin edge
     lux = None if frame.lux is None else float(np.float32(frame.lux))
@@ -383,55 +431,17 @@ def frame_row(
         schema.FRAME_INDEX: frame.index,
         schema.TIMESTAMP: frame.timestamp_ns,
         schema.LEFT_TIMESTAMP: frame.left_timestamp_ns,
+        **_camera_columns(frame, settings, pass_through),
+        schema.SPARSE_DEPTH: {"bytes": encode_depth_png(sparse, "sparse_depth"), "path": None},
+        schema.DENSE_DEPTH: {"bytes": encode_depth_png(dense, "dense_depth"), "path": None},
+        schema.MASK: mask_png,
+        schema.LUX: lux,
+        schema.ILLUMINATION: -1 if lux is None else int(illumination_index(lux)),
+        **_sensor_columns(frame),
+        schema.CALIBRATION: calibration_json
+        if calibration_json is not None
+        else json.dumps(calib.to_dict(), sort_keys=True),
     }
-    row[schema.LEFT], passed = _camera_image(frame.left_image, settings)
-    row[schema.RIGHT_TIMESTAMP] = None
-    row[schema.RIGHT] = None
-    if pass_through is not None:
-        pass_through[schema.LEFT] = pass_through.get(schema.LEFT, 0) + int(passed)
-    if settings.right and frame.right_image is not None:
-        row[schema.RIGHT_TIMESTAMP] = frame.right_timestamp_ns
-        row[schema.RIGHT], passed = _camera_image(frame.right_image, settings)
-        if pass_through is not None:
-            pass_through[schema.RIGHT] = pass_through.get(schema.RIGHT, 0) + int(passed)
-            stored = f"{schema.RIGHT}_stored"
-            pass_through[stored] = pass_through.get(stored, 0) + 1
-    g, imu, cmd = frame.gnss, frame.imu, frame.cmd_vel
-    row.update(
-        {
-            schema.SPARSE_DEPTH: {"bytes": encode_depth_png(sparse, "sparse_depth"), "path": None},
-            schema.DENSE_DEPTH: {"bytes": encode_depth_png(dense, "dense_depth"), "path": None},
-            schema.MASK: mask_png,
-            schema.LUX: lux,
-            schema.ILLUMINATION: -1 if lux is None else int(illumination_index(lux)),
-            schema.GNSS: None
-            if g is None
-            else {
-                "latitude": float(g.latitude),
-                "longitude": float(g.longitude),
-                "altitude": float(g.altitude),
-                "status": int(g.status),
-                "covariance_type": int(g.covariance_type),
-                "covariance": _vec(
-                    tuple(g.covariance)[:9] if len(g.covariance) >= 9 else (0.0,) * 9,
-                    schema.GNSS_COVARIANCE_KEYS,  # type: ignore[arg-type]
-                ),
-            },
-            schema.IMU: None
-            if imu is None
-            else {
-                "orientation": _vec(imu.orientation, "xyzw"),
-                "angular_velocity": _vec(imu.angular_velocity, "xyz"),
-                "linear_acceleration": _vec(imu.linear_acceleration, "xyz"),
-            },
-            schema.CMD_VEL: None
-            if cmd is None
-            else {"linear": _vec(cmd.linear, "xyz"), "angular": _vec(cmd.angular, "xyz")},
-            schema.CALIBRATION: calibration_json
-            if calibration_json is not None
-            else json.dumps(calib.to_dict(), sort_keys=True),
-        }
-    )
     return row
 
 
@@ -530,48 +540,3 @@ def generate_rows(
 def row_features() -> datasets.Features:
     """The features of every stored row (the schema all configs share)."""
     return schema.features(schema.SEQUENCES)
-
-
-# -- the datasets builder ------------------------------------------------------------------
-
-
-@dataclass
-class TomdFramesConfig(datasets.BuilderConfig):  # type: ignore[misc]
-    """Config of :class:`TomdFrames`.
-
-    Attributes:
-        shards: the work, in output order (see :func:`plan_shards`).
-    """
-
-    shards: tuple[ShardSpec, ...] = ()
-
-
-class TomdFrames(datasets.GeneratorBasedBuilder):  # type: ignore[misc]
-    """Every selected frame of the given shards, in one ``frames`` split.
-
-    ``tomd convert`` does not run it through ``download_and_prepare`` (the
-    shards write their Parquet pieces themselves, once); it is the definition
-    of a row that a ``datasets`` user can also run directly.
-    """
-
-    BUILDER_CONFIG_CLASS = TomdFramesConfig
-    VERSION = datasets.Version(f"{schema.FORMAT_VERSION}.0")
-    DEFAULT_WRITER_BATCH_SIZE = WRITER_BATCH_SIZE
-    config: TomdFramesConfig
-
-    def _info(self) -> datasets.DatasetInfo:
-        return datasets.DatasetInfo(description="TOMD frames", features=row_features())
-
-    def _split_generators(self, dl_manager: Any) -> list[datasets.SplitGenerator]:
-        return [
-            datasets.SplitGenerator(
-                name=FRAMES_SPLIT, gen_kwargs={"shards": list(self.config.shards)}
-            )
-        ]
-
-    def _generate_examples(  # type: ignore[override]
-        self, shards: list[ShardSpec]
-    ) -> Iterator[tuple[str, dict[str, Any]]]:
-        for shard in shards:
-            for key, row, _ in generate_rows(shard):
-                yield key, row
