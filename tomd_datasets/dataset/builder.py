@@ -189,40 +189,6 @@ class ShardReport:
     pieces: list[dict[str, Any]] = field(default_factory=list)
     pass_through: dict[str, int] = field(default_factory=dict)
 
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "shard": self.shard,
-            "sequence": self.sequence,
-            "rows": self.rows,
-            "frames": self.frames.to_dict(),
-            "matched_annotations": sorted(self.matched),
-            "pieces": list(self.pieces),
-            "pass_through": dict(sorted(self.pass_through.items())),
-        }
-
-    @staticmethod
-    def from_dict(d: dict[str, Any]) -> ShardReport:
-        f = d["frames"]
-        rep = FrameReport(
-            f["source"],
-            read=int(f["lidar_read"]),
-            kept=int(f["kept"]),
-            dropped=dict(f["dropped"]),
-            missing=dict(f["missing_optional"]),
-            messages=dict(f["messages"]),
-            decode_errors=list(f["decode_errors"]),
-            decodes={k: dict(v) for k, v in f.get("decodes", {}).items()},
-        )
-        return ShardReport(
-            int(d["shard"]),
-            str(d["sequence"]),
-            rep,
-            int(d["rows"]),
-            list(d["matched_annotations"]),
-            list(d.get("pieces", [])),
-            dict(d.get("pass_through", {})),
-        )
-
 
 def plan_shards(
     source: SourceSpec,
