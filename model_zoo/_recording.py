@@ -26,8 +26,6 @@ indexed, readable recording of everything read so far.
 
 from __future__ import annotations
 
-import contextlib
-import io
 import os
 import shutil
 from collections import deque
@@ -42,10 +40,10 @@ import numpy.typing as npt
 from rosbags.interfaces import Connection
 from rosbags.typesys import Stores, get_typestore
 
-from tomd_datasets.errors import ConfigError, DependencyError
+from tomd_datasets.errors import ConfigError
 from tomd_datasets.frames import FrameTolerances
 from tomd_datasets.sources.records import Sample, Stream
-from tomd_datasets.sources.rosbag import BagSource
+from tomd_datasets.sources.rosbag import BagSource, recording_converters
 from tomd_datasets.sources.topicmap import TopicInfo, TopicMap
 
 __all__ = [
@@ -107,24 +105,9 @@ def _converters(reader: Any, writer: Any) -> tuple[dict[tuple[int, object], Any]
 
     The source's own :data:`MASK_TOPIC` and :data:`OVERLAY_TOPIC` (a recording
     this wrote, predicted on again) are left out: the new predictions replace them.
-
-    rosbags' converter module (not re-exported by ``rosbags.convert``, pinned in
-    pyproject.toml) does what ``rosbags-convert`` does: types and message
-    definitions carried across, ROS1 ↔ CDR where the formats differ. It prints
-    what it migrates; that goes nowhere.
     """
-    try:
-        from rosbags.convert.converter import create_connections_converters
-    except ImportError as err:  # pragma: no cover - another rosbags release
-        raise DependencyError(
-            "this rosbags release has no rosbags.convert.converter."
-            "create_connections_converters; install the version pyproject.toml names"
-        ) from err
-    with contextlib.redirect_stdout(io.StringIO()):
-        connmap, convmap = create_connections_converters(
-            [c for c in reader.connections if c.topic not in _OURS], None, reader, writer
-        )
-    return dict(connmap), dict(convmap)
+    kept = [c for c in reader.connections if c.topic not in _OURS]
+    return recording_converters(reader, kept, writer)
 
 
 class RecordingWriter:

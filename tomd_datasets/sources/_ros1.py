@@ -2,22 +2,31 @@
 
 A bag is the magic line, then records ``header_len (u32), header, data_len (u32),
 data``; a header is fields ``field_len (u32), name=value``; every header has an
-``op`` field (one byte) saying what the record is. The reader's layout check
-(:mod:`~tomd_datasets.sources.rosbag`) and salvage
-(:mod:`~tomd_datasets.sources.salvage`) both parse records through here.
-See http://wiki.ros.org/Bags/Format/2.0.
+``op`` field (one byte) saying what the record is. The layout guard
+(:mod:`~tomd_datasets.sources._ros1_guard`), the reader adapter
+(:mod:`~tomd_datasets.sources._rosbags`) and salvage
+(:mod:`~tomd_datasets.sources.salvage`) all parse records through here, and take
+their size limits from here. See http://wiki.ros.org/Bags/Format/2.0.
 """
 
 from __future__ import annotations
 
+import bz2
 import struct
 from enum import IntEnum
 from pathlib import Path
+from typing import Any
+
+import lz4.frame
 
 __all__ = [
+    "CHUNK_SLACK",
     "MAGIC",
+    "MAX_MESSAGE_BYTES",
     "MAX_RECORD_HEADER",
     "Op",
+    "chunk_limit",
+    "decompress_bounded",
     "field_time",
     "field_uint",
     "is_ros1_bag",
@@ -28,6 +37,20 @@ __all__ = [
 MAGIC = b"#ROSBAG V2.0\n"
 #: A record header is a few hundred bytes (a connection record's data ~10 kB).
 MAX_RECORD_HEADER = 1 << 20
+
+#: Largest message accepted (a raw 1920×1200 bgra8 image is 9.2 MB, a 128×2048
+#: cloud 12.6 MB). Larger ones are refused rather than decoded.
+MAX_MESSAGE_BYTES = 256 << 20
+
+#: Slack over :data:`MAX_MESSAGE_BYTES` for one chunk: a writer closes a chunk once
+#: it passes its threshold (rosbag: 768 KiB, rosbags: 1 MiB), so a chunk holds at
+#: most the threshold plus one message.
+CHUNK_SLACK = 16 << 20
+
+
+def chunk_limit() -> int:
+    """The most bytes one chunk may hold (read at call time: tests lower the limits)."""
+    return MAX_MESSAGE_BYTES + CHUNK_SLACK
 
 
 class Op(IntEnum):
@@ -99,3 +122,29 @@ def is_ros1_bag(path: Path) -> bool:
             return f.read(len(MAGIC)) == MAGIC
     except OSError:
         return False
+
+
+def decompress_bounded(kind: str, data: bytes, limit: int) -> tuple[bytes, bool, bool]:
+    """Decompress an lz4 frame or bz2 stream, 1 MiB at a time, never past ``limit`` bytes.
+
+    Both libraries allocate ``max_length`` up front, and an lz4 frame may declare
+    any content size: asking for the whole output at once would let the input
+    decide the allocation. Here it is the output actually produced, capped.
+
+    Returns:
+        (output, complete: the stream ended, over: it would exceed ``limit``).
+
+    Raises:
+        RuntimeError (lz4), OSError or EOFError (bz2): the data does not decompress.
+    """
+    step = 1 << 20
+    d: Any = lz4.frame.LZ4FrameDecompressor() if kind == "lz4" else bz2.BZ2Decompressor()
+    parts = [d.decompress(data, max_length=step)]
+    size = len(parts[0])
+    while not d.eof and not d.needs_input and size <= limit:
+        part = d.decompress(b"", max_length=step)
+        if not part:
+            break
+        parts.append(part)
+        size += len(part)
+    return b"".join(parts)[: limit + 1], bool(d.eof), size > limit

@@ -22,20 +22,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO
 
-from rosbags.rosbag1 import Writer, WriterError
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-
 from tomd_datasets.errors import BagDamagedError, ConfigError, SourceError, SourceNotFoundError
 from tomd_datasets.sources._ros1 import (
     MAGIC,
     MAX_RECORD_HEADER,
     Op,
+    chunk_limit,
+    decompress_bounded,
     field_time,
     field_uint,
     parse_header,
     record_op,
 )
-from tomd_datasets.sources.rosbag import _CHUNK_SLACK, MAX_MESSAGE_BYTES, decompress_bounded
+from tomd_datasets.sources._rosbags import Writer, WriterError, definition_matches
 from tomd_datasets.sources.topicmap import normalize_msgtype
 
 __all__ = ["SalvageReport", "salvage_bag"]
@@ -155,11 +154,10 @@ def _definition_ok(info: dict[str, bytes]) -> bool:
     """
     try:
         msgtype = normalize_msgtype(info["type"].decode())
-        ts = get_typestore(Stores.EMPTY)
-        ts.register(get_types_from_msg(info["message_definition"].decode(), msgtype))
-        return bool(ts.generate_msgdef(msgtype)[1] == info["md5sum"].decode())
-    except Exception:  # any failure of rosbags' parser on damaged text means "not usable"
+        msgdef, md5sum = info["message_definition"].decode(), info["md5sum"].decode()
+    except (KeyError, UnicodeDecodeError):
         return False
+    return definition_matches(msgtype, msgdef, md5sum)
 
 
 def _conn_id(hdr: dict[str, bytes]) -> int:
@@ -188,7 +186,6 @@ def salvage_bag(
         SourceError: ``src`` is not a ROS1 bag (bad magic).
         ConfigError: ``dst`` exists and ``overwrite`` is off, or equals ``src``.
     """
-    chunk_limit = MAX_MESSAGE_BYTES + _CHUNK_SLACK
     src, dst = Path(src), Path(dst)
     if not src.is_file():
         raise SourceNotFoundError(f"{src}: no such bag")
@@ -292,7 +289,7 @@ def salvage_bag(
                         data = f.read(min(dlen, _MAX_DATA, report.size - f.tell()))
                         cut = len(data) < dlen
                         kind = hdr.get("compression", b"none").decode("latin-1")
-                        plain, complete = _decompress_partial(kind, data, str(src), chunk_limit)
+                        plain, complete = _decompress_partial(kind, data, str(src), chunk_limit())
                         if not plain and not complete:
                             report.lost_chunks += 1
                         try:
