@@ -138,13 +138,13 @@ def test_bad_bag_input(tmp_path: Path, case: str) -> None:
 
 def test_oversized_message(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """A message over MAX_MESSAGE_BYTES is refused with a clear error and counted."""
-    from tomd_datasets.sources import rosbag
+    from tomd_datasets.sources import _ros1
 
     events = make_events(4)
     big = make_cloud(0, beams=16, cols=64)  # 1024 points x 48 bytes
     events = [(t, s, big if (s is Stream.LIDAR and t == _at(2)) else v) for t, s, v in events]
     path = write(tmp_path / "big.bag", events, lambda *a: False)
-    monkeypatch.setattr(rosbag, "MAX_MESSAGE_BYTES", 20_000)
+    monkeypatch.setattr(_ros1, "MAX_MESSAGE_BYTES", 20_000)
     rep = books(path)
     assert rep.dropped == {DropReason.CORRUPT_CLOUD.value: 1}
     assert any("over the 20000 byte limit" in e and str(path) in e for e in rep.decode_errors)

@@ -190,10 +190,10 @@ def test_lz4_frame_declaring_huge_content(tmp_path: Path, bounded, bags) -> None
 
 def test_chunk_over_message_limit_refused(tmp_path: Path, bounded, bags, monkeypatch) -> None:
     """A chunk declaring more than MAX_MESSAGE_BYTES (+ slack) is refused at open, unread."""
-    from tomd_datasets.sources import rosbag
+    from tomd_datasets.sources import _ros1
 
-    monkeypatch.setattr(rosbag, "MAX_MESSAGE_BYTES", 1024)
-    monkeypatch.setattr(rosbag, "_CHUNK_SLACK", 1024)
+    monkeypatch.setattr(_ros1, "MAX_MESSAGE_BYTES", 1024)
+    monkeypatch.setattr(_ros1, "CHUNK_SLACK", 1024)
     path = tmp_path / "big.bag"
     path.write_bytes(bags["plain"])
     with bounded(), pytest.raises(SourceError, match="over the 1024 byte message limit"):

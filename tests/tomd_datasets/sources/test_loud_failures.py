@@ -2,18 +2,14 @@
 
 from __future__ import annotations
 
-import importlib.metadata
-
 import numpy as np
 import pytest
-import rosbags.highlevel
 from bagkit import MS, T0, make_cloud, make_events, write_bag
 
 from tomd_datasets.cli import main
 from tomd_datasets.errors import BagDamagedError, DecodeError, DependencyError
 from tomd_datasets.frames import assemble_frames
-from tomd_datasets.sources import Stream
-from tomd_datasets.sources import rosbag as rb
+from tomd_datasets.sources import Stream, _decoders, _rosbags
 from tomd_datasets.sources.rosbag import BagSource
 
 LEFT_TOPIC = "/zedx/zed_node/left/image_rect_color"
@@ -24,7 +20,7 @@ def test_a_decoder_bug_is_not_a_decode_error(bag, monkeypatch, exc):
     def broken(msg):
         raise exc("decoder bug")
 
-    monkeypatch.setattr(rb, "_decode_cloud", broken)
+    monkeypatch.setattr(_decoders, "_decode_cloud", broken)
     with BagSource([bag]) as src:
         cloud = next(iter(src.samples([Stream.LIDAR])))
         with pytest.raises(exc, match="decoder bug"):
@@ -39,7 +35,7 @@ def test_a_reader_bug_is_not_a_damaged_bag(bag, monkeypatch, exc):
         raise exc("reader bug")
         yield  # a generator, as the real one
 
-    monkeypatch.setattr(rosbags.highlevel.AnyReader, "messages", broken)
+    monkeypatch.setattr(_rosbags.Ros1Reader, "entries", broken)
     with BagSource([bag]) as src, pytest.raises(exc, match="reader bug"):
         list(src.samples())
 
@@ -107,24 +103,33 @@ def test_convert_reports_a_garbage_stream_once(tmp_path, capsys):
     assert f"garbage.bag: {LEFT_TOPIC} at {T0 + MS} ns: image 6x4 bgra8" in err
 
 
-def test_chunk_table_not_as_expected_is_a_dependency_error(tmp_path):
+def test_lz4_chunks_are_read_with_a_bounded_decompressor(tmp_path):
     bag = write_bag(tmp_path / "lz4.bag", make_events(3), compression="lz4")
-    layout = rb.check_ros1_layout(bag)
-    reader = rosbags.highlevel.AnyReader([bag])
+    reader = _rosbags.Ros1Reader(bag)
     reader.open()
     try:
-        rb._cap_chunks(reader, [layout])  # as expected: every lz4 chunk capped
-        chunks = reader.readers[0].chunks
-        assert chunks
-        assert all(c.decompressor.__qualname__.startswith("_capped.") for c in chunks.values())
-        reader.readers[0].chunks = {pos: tuple(c) for pos, c in chunks.items()}
-        version = importlib.metadata.version("rosbags")
-        with pytest.raises(
-            DependencyError, match=rf"rosbags {version} is not a release .*a chunk is tuple"
-        ):
-            rb._cap_chunks(reader, [layout])
-        reader.readers[0].chunks = {}
-        with pytest.raises(DependencyError, match="chunks are not the bag's chunk records"):
-            rb._cap_chunks(reader, [layout])
+        assert reader.chunks
+        assert all(
+            c.decompressor.__qualname__.startswith("_bounded.") for c in reader.chunks.values()
+        )
+        assert {lay.compression for lay in reader.layout.values()} == {"lz4"}
     finally:
         reader.close()
+
+
+def test_a_release_that_bypasses_read_chunk_is_a_dependency_error(tmp_path, monkeypatch):
+    """Chunks read without the override would be decompressed unbounded: refused."""
+    bag = write_bag(tmp_path / "lz4.bag", make_events(3), compression="lz4")
+    monkeypatch.setattr(_rosbags.Ros1Reader, "read_chunk", _rosbags._Reader1.read_chunk)
+    with pytest.raises(DependencyError, match="did not read each chunk through read_chunk"):
+        BagSource([bag]).open()
+
+
+def test_an_unsupported_rosbags_release_is_a_dependency_error(bag, monkeypatch):
+    _rosbags.check_version.cache_clear()
+    monkeypatch.setattr(_rosbags, "SUPPORTED", ((0, 12, 0), (0, 13, 0)))
+    try:
+        with pytest.raises(DependencyError, match=r"rosbags 0\.11\.\d+ is not a release"):
+            BagSource([bag]).open()
+    finally:
+        _rosbags.check_version.cache_clear()

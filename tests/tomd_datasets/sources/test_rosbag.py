@@ -2,7 +2,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from bagkit import MS, T0, make_cloud, make_image, write_bag
+from bagkit import MS, T0, make_cloud, make_events, make_image, write_bag
 
 from tomd_datasets.errors import BagDamagedError, DecodeError, SourceError, StreamError
 from tomd_datasets.sources import Stream, open_source
@@ -78,6 +78,32 @@ def test_bag_variants(tmp_path, events, kw, exact):
         if kw.get("lux_type") == "custom":
             assert src.resolved[Stream.LUX].msgtype == "yoctopuce_msgs/msg/LightSensor"
     _check_values(got, events, exact_images=exact)
+
+
+def _big_events(n: int = 3):
+    """Messages larger than the adapter's first read (4 KiB): their data is read on demand."""
+    out = []
+    for t, s, v in make_events(n):
+        k = (t - T0) // (100 * MS)
+        if s is Stream.LIDAR:
+            v = make_cloud(k, beams=16, cols=64)  # 49 kB
+        elif s in (Stream.LEFT, Stream.RIGHT):
+            v = make_image(k, w=64, h=48)  # 12 kB as bgra8
+        out.append((t, s, v))
+    return out
+
+
+@pytest.mark.parametrize("compression", ["none", "lz4"])
+def test_large_messages_read_at_their_offset_decode_after_close(tmp_path, compression):
+    """Single-message reads: the samples of a closed source still decode to the written values."""
+    events = _big_events()
+    kw = {} if compression == "none" else {"compression": "lz4"}
+    bag = write_bag(tmp_path / "big.bag", events, **kw)
+    with BagSource([bag]) as src:
+        got = _by_stream(src)
+        first = got[Stream.LIDAR][0].value()  # while open
+    _check_values(got, events)  # after close: read from the file again
+    np.testing.assert_array_equal(first.xyz(), got[Stream.LIDAR][0].value().xyz())
 
 
 def test_cmd_vel_without_header_uses_bag_time(bag, events):
@@ -254,7 +280,7 @@ def test_image_helper_encodings():
 def test_cloud_dtype_from_fields_not_hardcoded():
     from types import SimpleNamespace
 
-    from tomd_datasets.sources.rosbag import _decode_cloud
+    from tomd_datasets.sources._decoders import _decode_cloud
 
     # an older driver: ring as uint8, a 16-byte point with x, y, z only + ring
     pts = np.zeros(
