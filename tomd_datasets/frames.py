@@ -47,7 +47,7 @@ from tomd_datasets.sources.records import (
     Stream,
     Twist,
 )
-from tomd_datasets.sources.released import parse_timestamp
+from tomd_datasets.timestamps import parse_timestamp
 
 __all__ = [
     "AnnotationMatch",
@@ -644,7 +644,7 @@ def match_annotations(
     """Match annotation files to frames by the timestamp in their names.
 
     A file is named by timestamp (``<ns>.png``, or any form
-    :func:`~tomd_datasets.sources.released.parse_timestamp` reads) or like its
+    :func:`~tomd_datasets.timestamps.parse_timestamp` reads) or like its
     image (same stem). It matches the frame whose left-image or LiDAR stamp is
     nearest, within ``tolerance_ns``.
 

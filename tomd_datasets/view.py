@@ -519,7 +519,7 @@ class _StampedFiles:
     """Mask files named by timestamp (``<ns>.png``, or any stem ``parse_timestamp`` reads)."""
 
     def __init__(self, files: Sequence[Path]) -> None:
-        from tomd_datasets.sources.released import parse_timestamp  # heavy: the readers (cv2)
+        from tomd_datasets.timestamps import parse_timestamp
 
         stamped: list[tuple[int, Path]] = []
         for p in files:

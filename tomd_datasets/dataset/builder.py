@@ -442,7 +442,7 @@ class _AnnotationIndex:
     """Annotation files of one sequence, sorted by the stamp in their names."""
 
     def __init__(self, files: Sequence[str]) -> None:
-        from tomd_datasets.sources.released import parse_timestamp
+        from tomd_datasets.timestamps import parse_timestamp
 
         stamped: list[tuple[int, Path]] = []
         self.unreadable: list[Path] = []

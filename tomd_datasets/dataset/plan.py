@@ -594,7 +594,7 @@ def _fingerprint(plans: Sequence[SourcePlan], opts: ConvertOptions) -> str:
 
 def _annotation_keys(plans: Sequence[SourcePlan]) -> list[tuple[str, int, str]]:
     """(sequence, stamp, path) of every annotation file whose name is a timestamp, sorted."""
-    from tomd_datasets.sources.released import parse_timestamp
+    from tomd_datasets.timestamps import parse_timestamp
 
     keys = []
     for p in plans:

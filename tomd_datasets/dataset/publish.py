@@ -93,7 +93,7 @@ def find_work(out: Path) -> Path:
 
 
 def _accounting(plan: dict[str, Any], reports: list[Any]) -> dict[str, Any]:
-    from tomd_datasets.sources.released import parse_timestamp
+    from tomd_datasets.timestamps import parse_timestamp
 
     out: dict[str, Any] = {}
     for src in plan["sources"]:

@@ -10,25 +10,16 @@
 
 Which file is which stream comes from the topic map's ``paths``.
 
-Timestamps (file stems and CSV cells) are read by :func:`parse_timestamp`: an
-integer is epoch time whose unit is told by its magnitude (s, ms, µs or ns); a
-decimal is seconds, read exactly to the nanosecond.
-
-CSV columns are found by header name after normalising it (lower case, ``%`` and
-``field.`` dropped, ``.`` → ``_``), so both plain named headers and
-``rostopic echo -p`` output read. The time column is ``header.stamp`` when
-present (the sensor's clock), else ``timestamp`` / ``time`` / ``stamp`` / ``t``, or
-split ``secs`` + ``nsecs`` columns.
+Timestamps (file stems and CSV cells) are read by
+:func:`~tomd_datasets.timestamps.parse_timestamp`; the CSV files by
+:mod:`~tomd_datasets.sources._csv`.
 """
 
 from __future__ import annotations
 
-import csv
 import heapq
-import io
 import math
 import os
-import re
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from tokenize import TokenError
@@ -40,16 +31,23 @@ import numpy.typing as npt
 from numpy.lib import format as npy
 
 from tomd_datasets.errors import DecodeError, SourceNotFoundError, StreamError
+from tomd_datasets.sources._csv import (
+    CsvTable,
+    gnss_rows,
+    imu_rows,
+    lux_rows,
+    read_csv_table,
+    twist_rows,
+)
+from tomd_datasets.sources._image import check_encoded, decode_encoded
 from tomd_datasets.sources.records import (
     CameraImage,
-    GnssFix,
-    ImuReading,
     PointCloud,
     Sample,
     Stream,
-    Twist,
 )
 from tomd_datasets.sources.topicmap import TopicInfo, TopicMap, default_topic_map
+from tomd_datasets.timestamps import parse_timestamp
 
 __all__ = [
     "ReleasedSource",
@@ -59,279 +57,12 @@ __all__ = [
     "read_csv_table",
 ]
 
-_INT = re.compile(r"^\d{1,20}$")
-_DEC = re.compile(r"^(\d{1,12})[._](\d{1,9})$")
-_MAX_CSV_BYTES = 2 << 30
-_INT64_MAX = 2**63 - 1
 _NPY_MAGIC = b"\x93NUMPY"
 _IMAGE_EXT = {".png", ".jpg", ".jpeg"}
 
 _CLOUD_DTYPE = np.dtype(
     {"names": ["x", "y", "z", "intensity"], "formats": ["<f4"] * 4, "offsets": [0, 4, 8, 12]}
 )
-
-
-def parse_timestamp(text: str) -> int:
-    """Epoch nanoseconds from a file stem or CSV cell.
-
-    Integers: ≥ 1e17 ns, ≥ 1e14 µs, ≥ 1e11 ms, else seconds. Decimals
-    (``1718359200.123456789``, also ``_`` as separator): seconds, exact.
-    Exponent forms (``1.7e+09``) are accepted at float precision.
-
-    Raises:
-        DecodeError: the text is not a timestamp, or lies past 2262 (int64 ns).
-    """
-    t = _parse_timestamp(text)
-    if t > _INT64_MAX:
-        raise DecodeError(f"{text!r} is past the int64 nanosecond range (year 2262)")
-    return t
-
-
-def _parse_timestamp(text: str) -> int:
-    s = text.strip()
-    if _INT.match(s):
-        v = int(s)
-        if v >= 10**17:
-            return v
-        if v >= 10**14:
-            return v * 1_000
-        if v >= 10**11:
-            return v * 1_000_000
-        return v * 1_000_000_000
-    m = _DEC.match(s)
-    if m:
-        frac = m.group(2)
-        return int(m.group(1)) * 1_000_000_000 + int(frac.ljust(9, "0"))
-    try:
-        f = float(s)
-    except ValueError:
-        raise DecodeError(f"{text!r} is not a timestamp") from None
-    if not np.isfinite(f) or f < 0 or f > 1e19:
-        raise DecodeError(f"{text!r} is not a timestamp")
-    return _parse_timestamp(str(int(f))) if f >= 1e11 else round(f * 1e9)
-
-
-def _norm(name: str) -> str:
-    n = name.strip().strip('"').lower().lstrip("%")
-    if n.startswith("field."):
-        n = n[6:]
-    return re.sub(r"[.\s\-/]+", "_", n)
-
-
-class CsvTable:
-    """A CSV read into columns: normalised header → list of cell strings."""
-
-    def __init__(self, path: Path, header: list[str], rows: list[list[str]]) -> None:
-        self.path = path
-        self.header = header
-        self.columns = {h: i for i, h in enumerate(header)}
-        self.rows = rows
-
-    def __len__(self) -> int:
-        return len(self.rows)
-
-    def find(self, *aliases: str) -> int | None:
-        for a in aliases:
-            if a in self.columns:
-                return self.columns[a]
-        return None
-
-    def need(self, what: str, *aliases: str) -> int:
-        i = self.find(*aliases)
-        if i is None:
-            raise DecodeError(
-                f"{self.path}: no {what} column (tried {', '.join(aliases)}); "
-                f"columns are {', '.join(self.header)}"
-            )
-        return i
-
-    def floats(self, col: int) -> npt.NDArray[np.float64]:
-        out = np.empty(len(self.rows), np.float64)
-        for r, row in enumerate(self.rows):
-            try:
-                out[r] = float(row[col])
-            except (ValueError, IndexError):
-                cell = row[col] if col < len(row) else "<missing>"
-                raise DecodeError(
-                    f"{self.path}: row {r + 2}, column {self.header[col]}: {cell!r} is not a number"
-                ) from None
-        return out
-
-    def times(self) -> npt.NDArray[np.int64]:
-        """Per-row timestamps in ns (see the module docstring for the column order)."""
-        i = self.find("header_stamp", "timestamp", "time", "stamp", "t", "time_ns", "timestamp_ns")
-        if i is not None:
-            col = i
-            out = np.empty(len(self.rows), np.int64)
-            for r, row in enumerate(self.rows):
-                try:
-                    out[r] = parse_timestamp(row[col])
-                except (DecodeError, IndexError):
-                    cell = row[col] if col < len(row) else "<missing>"
-                    raise DecodeError(
-                        f"{self.path}: row {r + 2}: {cell!r} in column {self.header[col]} "
-                        "is not a timestamp"
-                    ) from None
-            return out
-        si = self.find("header_stamp_secs", "header_stamp_sec", "secs", "sec")
-        ni = self.find("header_stamp_nsecs", "header_stamp_nanosec", "nsecs", "nanosec")
-        if si is not None and ni is not None:
-            s, n = self.floats(si), self.floats(ni)
-            # the cast below is undefined for NaN, inf or values past int64: refuse them
-            bad = ~(np.isfinite(s) & np.isfinite(n) & (s >= 0) & (s < 2**32) & (n >= 0))
-            bad |= n >= 1e9
-            if bad.any():
-                r = int(np.argmax(bad))
-                raise DecodeError(
-                    f"{self.path}: row {r + 2}: secs {s[r]!r} / nsecs {n[r]!r} is not a timestamp"
-                )
-            return s.astype(np.int64) * 1_000_000_000 + n.astype(np.int64)
-        raise DecodeError(
-            f"{self.path}: no timestamp column (expected header.stamp, timestamp, time, stamp "
-            f"or secs+nsecs); columns are {', '.join(self.header) or 'none'}"
-        )
-
-
-def _sniff(first: str) -> str | None:
-    for d in (",", ";", "\t"):
-        if d in first:
-            return d
-    return None
-
-
-def read_csv_table(path: Path) -> CsvTable:
-    """Read a CSV (comma, semicolon, tab or whitespace separated) with a header row.
-
-    Raises:
-        DecodeError: missing, unreadable, empty, over 2 GiB, or not text.
-    """
-    try:
-        size = path.stat().st_size
-        if size > _MAX_CSV_BYTES:
-            raise DecodeError(f"{path}: {size} bytes is too large for a CSV")
-        text = path.read_text(encoding="utf-8-sig")
-    except UnicodeDecodeError as err:
-        raise DecodeError(f"{path}: not a UTF-8 text CSV") from err
-    except OSError as err:
-        raise DecodeError(f"{path}: cannot read ({err.strerror})") from err
-    lines = text.splitlines()
-    while lines and not lines[0].strip():
-        lines.pop(0)
-    if not lines:
-        raise DecodeError(f"{path}: empty CSV (no header row)")
-    delim = _sniff(lines[0])
-    if delim is None:
-        header = lines[0].split()
-        rows = [ln.split() for ln in lines[1:] if ln.strip()]
-    else:
-        reader = csv.reader(io.StringIO("\n".join(lines)), delimiter=delim)
-        try:
-            all_rows = [r for r in reader if r and any(c.strip() for c in r)]
-        except csv.Error as err:  # a NUL byte, a field over the csv module's size limit
-            where = f"line {reader.line_num}"
-            raise DecodeError(f"{path}: not a readable CSV ({where}: {err})") from err
-        if not all_rows:
-            raise DecodeError(f"{path}: empty CSV (no header row)")
-        header, rows = all_rows[0], all_rows[1:]
-    norm = [_norm(h) for h in header]
-    if any(h[:1].isdigit() or h[:1] == "-" for h in norm if h):
-        raise DecodeError(f"{path}: first row {header[:4]} looks like data, not a header row")
-    return CsvTable(path, norm, rows)
-
-
-def _axes(prefixes: Sequence[str], axes: str) -> list[tuple[str, ...]]:
-    return [tuple(f"{p}{a}" for p in prefixes) for a in axes]
-
-
-_IMU_ORI = _axes(("orientation_", "quat_", "q", "q_", "o"), "xyzw")
-_IMU_GYR = _axes(("angular_velocity_", "gyro_", "w", "angular_", "ang_vel_"), "xyz")
-# The release's description calls the third group "linear velocity"; it is the
-# IMU's linear acceleration, so those names are accepted as aliases.
-_IMU_ACC = _axes(
-    ("linear_acceleration_", "acc_", "accel_", "a", "linear_acc_", "linear_velocity_"), "xyz"
-)
-_TW_LIN = _axes(("linear_", "twist_linear_", "lin_", "v"), "xyz")
-_TW_ANG = _axes(("angular_", "twist_angular_", "ang_", "w"), "xyz")
-
-
-def _imu_rows(t: CsvTable) -> list[Any]:
-    cols = [t.need(g[0], *g) for g in (*_IMU_ORI, *_IMU_GYR, *_IMU_ACC)]
-    data = np.stack([t.floats(c) for c in cols], axis=1) if len(t) else np.zeros((0, 10))
-    return [
-        ImuReading(
-            (float(r[0]), float(r[1]), float(r[2]), float(r[3])),
-            (float(r[4]), float(r[5]), float(r[6])),
-            (float(r[7]), float(r[8]), float(r[9])),
-        )
-        for r in data
-    ]
-
-
-def _gnss_rows(t: CsvTable, notes: list[str]) -> list[Any]:
-    lat = t.floats(t.need("latitude", "latitude", "lat"))
-    lon = t.floats(t.need("longitude", "longitude", "lon", "lng"))
-    alt = t.floats(t.need("altitude", "altitude", "alt", "height"))
-    si = t.find("status_status", "status", "fix_status", "rtk_status", "fix", "fix_type")
-    if si is None:
-        notes.append(f"{t.path}: no fix status column; status 0 (fix) assumed")
-        status = np.zeros(len(t))
-    else:
-        status = _small_ints(t, si, -128, 127)  # NavSatStatus.status is int8
-    cov_cols = [
-        t.find(f"position_covariance{i}", f"position_covariance_{i}", f"covariance_{i}")
-        for i in range(9)
-    ]
-    if all(c is not None for c in cov_cols):
-        cov = np.stack([t.floats(c) for c in cov_cols if c is not None], axis=1)
-    else:
-        cov = np.zeros((len(t), 9))
-    ci = t.find("position_covariance_type", "covariance_type")
-    ctype = _small_ints(t, ci, 0, 255) if ci is not None else np.zeros(len(t))
-    return [
-        GnssFix(
-            float(lat[i]),
-            float(lon[i]),
-            float(alt[i]),
-            int(status[i]),
-            tuple(float(x) for x in cov[i]),
-            int(ctype[i]),
-        )
-        for i in range(len(t))
-    ]
-
-
-def _small_ints(t: CsvTable, col: int, lo: int, hi: int) -> npt.NDArray[np.float64]:
-    """A column of small integer codes (fix status, covariance type), range-checked."""
-    vals = t.floats(col)
-    bad = ~(np.isfinite(vals) & (vals == np.round(vals)) & (vals >= lo) & (vals <= hi))
-    if bad.any():
-        r = int(np.argmax(bad))
-        raise DecodeError(
-            f"{t.path}: row {r + 2}, column {t.header[col]}: {vals[r]!r} is not an integer "
-            f"in {lo}..{hi}"
-        )
-    return vals
-
-
-def _lux_rows(t: CsvTable) -> list[Any]:
-    col = t.need("lux", "lux", "illuminance", "data", "value", "light")
-    vals = t.floats(col)
-    bad = ~(np.isfinite(vals) & (vals >= 0))
-    if bad.any():  # illuminance is finite and >= 0; anything else is a corrupt cell
-        r = int(np.argmax(bad))
-        raise DecodeError(
-            f"{t.path}: row {r + 2}, column {t.header[col]}: {vals[r]!r} is not a lux reading"
-        )
-    return [float(v) for v in vals]
-
-
-def _twist_rows(t: CsvTable) -> list[Any]:
-    cols = [t.need(g[0], *g) for g in (*_TW_LIN, *_TW_ANG)]
-    data = np.stack([t.floats(c) for c in cols], axis=1) if len(t) else np.zeros((0, 6))
-    return [
-        Twist((float(r[0]), float(r[1]), float(r[2])), (float(r[3]), float(r[4]), float(r[5])))
-        for r in data
-    ]
 
 
 def load_cloud_npy(path: Path) -> PointCloud:
@@ -408,8 +139,6 @@ def _check_npy_size(path: Path) -> None:
 
 
 def _load_image(path: Path) -> npt.NDArray[np.uint8]:
-    from tomd_datasets.sources._image import decode_encoded
-
     try:
         data = path.read_bytes()
     except OSError as err:
@@ -419,8 +148,6 @@ def _load_image(path: Path) -> npt.NDArray[np.uint8]:
 
 def _load_image_encoded(path: Path) -> CameraImage:
     """The image, checked, with the file's own bytes when they can be stored as they are."""
-    from tomd_datasets.sources._image import check_encoded
-
     try:
         data = path.read_bytes()
     except OSError as err:
@@ -438,10 +165,10 @@ def is_released_sequence(path: Path, topic_map: TopicMap | None = None) -> bool:
 
 
 _CSV_DECODERS: dict[Stream, Callable[[CsvTable, list[str]], list[Any]]] = {
-    Stream.IMU: lambda t, n: _imu_rows(t),
-    Stream.GNSS: _gnss_rows,
-    Stream.LUX: lambda t, n: _lux_rows(t),
-    Stream.CMD_VEL: lambda t, n: _twist_rows(t),
+    Stream.IMU: lambda t, n: imu_rows(t),
+    Stream.GNSS: gnss_rows,
+    Stream.LUX: lambda t, n: lux_rows(t),
+    Stream.CMD_VEL: lambda t, n: twist_rows(t),
 }
 
 
