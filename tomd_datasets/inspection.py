@@ -154,68 +154,93 @@ def inspect_source(
     with open_source(spec, topic_map, keep_ambiguous=True) as src:
         kind = "released folder" if type(src).__name__ == "ReleasedSource" else "bag"
         report = SourceReport(name=src.name, kind=kind)
-        stamps: dict[str, list[int]] = {t.topic: [] for t in src.topics}
-        lux_t: list[int] = []
-        lux_v: list[float] = []
-        total = sum(i.messages for i in src.topics)
-        bar = tqdm(total=total, unit="msg", desc="inspect", disable=not progress or None)
-        for topic, stamp, sample in src.scan():
-            stamps.setdefault(topic, []).append(stamp)
-            if sample is not None and sample.stream is Stream.LUX:
-                try:
-                    lux_v.append(float(sample.value()))
-                    lux_t.append(stamp)
-                except DecodeError:
-                    report.undecodable_lux += 1
-            bar.update(1)
-        bar.close()
-        stream_of = {info.topic: stream for stream, info in src.resolved.items()}
-        candidate_of = {t.topic: s for s, cands in src.ambiguous.items() for t in cands}
-        types = {t.topic: t.msgtype for t in src.topics}
-        rank = {s: i for i, s in enumerate(Stream)}
-        order = {t: rank[s] for t, s in (stream_of | candidate_of).items()}
-        for topic in sorted(stamps, key=lambda t: (order.get(t, len(Stream)), t)):
-            ts = np.asarray(stamps[topic], np.int64)
-            stream = stream_of.get(topic)
-            report.streams.append(
-                StreamReport(
-                    stream=stream.value if stream is not None else "",
-                    topic=topic,
-                    msgtype=types.get(topic, ""),
-                    count=len(ts),
-                    rate_hz=_rate(ts),
-                    first_ns=int(ts.min()) if len(ts) else 0,
-                    last_ns=int(ts.max()) if len(ts) else 0,
-                    backwards=int(np.sum(np.diff(ts) < 0)) if len(ts) > 1 else 0,
-                    matched_by=(
-                        src.topic_map.matched_by(stream, src.resolved[stream]) if stream else ""
-                    ),
-                    candidate_for=candidate_of[topic].value if topic in candidate_of else "",
-                )
-            )
-        report.ambiguous = {s.value: [t.topic for t in cands] for s, cands in src.ambiguous.items()}
-        # a stream with several candidates is not missing: it is listed as ambiguous
-        missing = [s for s in src.topic_map.missing(src.resolved) if s not in src.ambiguous]
-        report.missing = [s.value for s in missing]
-        report.absent = [
-            s.value
-            for s in Stream
-            if s not in src.resolved and s not in missing and s not in src.ambiguous
-        ]
+        stamps, lux = _read(src, report, progress)
+        report.streams = _stream_reports(src, stamps)
+        _stream_sets(src, report)
         report.notes = list(getattr(src, "notes", []))
-        if lux_v:
-            lt = np.asarray(lux_t, np.int64)
-            lv = np.asarray(lux_v, np.float64)
-            o = np.argsort(lt, kind="stable")
-            lt, lv = lt[o], lv[o]
-            report.lux_min, report.lux_max = float(lv.min()), float(lv.max())
-            report.lux_by_level = _by_level(lv)
-            report.lux_quantiles = list(lux_quantiles(lv))
-            lidar = src.resolved.get(Stream.LIDAR)
-            if lidar is not None:
-                frames = np.asarray(stamps[lidar.topic], np.int64)
-                report.frames_by_level = _by_level(lv[_nearest(lt, frames)])
+        lidar = src.resolved.get(Stream.LIDAR)
+        frames = None if lidar is None else np.asarray(stamps[lidar.topic], np.int64)
+        if lux:
+            _lux_summary(report, lux, frames)
     return report
+
+
+def _read(
+    src: Source, report: SourceReport, progress: bool
+) -> tuple[dict[str, list[int]], list[tuple[int, float]]]:
+    """Every topic's stamps, and the (stamp, lux) readings that decode (others are counted)."""
+    stamps: dict[str, list[int]] = {t.topic: [] for t in src.topics}
+    lux: list[tuple[int, float]] = []
+    total = sum(i.messages for i in src.topics)
+    bar = tqdm(total=total, unit="msg", desc="inspect", disable=not progress or None)
+    for topic, stamp, sample in src.scan():
+        stamps.setdefault(topic, []).append(stamp)
+        if sample is not None and sample.stream is Stream.LUX:
+            try:
+                lux.append((stamp, float(sample.value())))
+            except DecodeError:
+                report.undecodable_lux += 1
+        bar.update(1)
+    bar.close()
+    return stamps, lux
+
+
+def _stream_reports(src: Source, stamps: dict[str, list[int]]) -> list[StreamReport]:
+    """One report per topic: the resolved streams first, in stream order, then the rest."""
+    stream_of = {info.topic: stream for stream, info in src.resolved.items()}
+    candidate_of = {t.topic: s for s, cands in src.ambiguous.items() for t in cands}
+    types = {t.topic: t.msgtype for t in src.topics}
+    rank = {s: i for i, s in enumerate(Stream)}
+    order = {t: rank[s] for t, s in (stream_of | candidate_of).items()}
+    out: list[StreamReport] = []
+    for topic in sorted(stamps, key=lambda t: (order.get(t, len(Stream)), t)):
+        ts = np.asarray(stamps[topic], np.int64)
+        stream = stream_of.get(topic)
+        out.append(
+            StreamReport(
+                stream=stream.value if stream is not None else "",
+                topic=topic,
+                msgtype=types.get(topic, ""),
+                count=len(ts),
+                rate_hz=_rate(ts),
+                first_ns=int(ts.min()) if len(ts) else 0,
+                last_ns=int(ts.max()) if len(ts) else 0,
+                backwards=int(np.sum(np.diff(ts) < 0)) if len(ts) > 1 else 0,
+                matched_by=(
+                    src.topic_map.matched_by(stream, src.resolved[stream]) if stream else ""
+                ),
+                candidate_for=candidate_of[topic].value if topic in candidate_of else "",
+            )
+        )
+    return out
+
+
+def _stream_sets(src: Source, report: SourceReport) -> None:
+    """The ambiguous, missing (required) and absent (optional) streams."""
+    report.ambiguous = {s.value: [t.topic for t in cands] for s, cands in src.ambiguous.items()}
+    # a stream with several candidates is not missing: it is listed as ambiguous
+    missing = [s for s in src.topic_map.missing(src.resolved) if s not in src.ambiguous]
+    report.missing = [s.value for s in missing]
+    report.absent = [
+        s.value
+        for s in Stream
+        if s not in src.resolved and s not in missing and s not in src.ambiguous
+    ]
+
+
+def _lux_summary(
+    report: SourceReport, lux: list[tuple[int, float]], frames: np.ndarray | None
+) -> None:
+    """Range, bands and quantiles of the lux readings; frames per band by nearest reading."""
+    lt = np.asarray([t for t, _ in lux], np.int64)
+    lv = np.asarray([v for _, v in lux], np.float64)
+    o = np.argsort(lt, kind="stable")
+    lt, lv = lt[o], lv[o]
+    report.lux_min, report.lux_max = float(lv.min()), float(lv.max())
+    report.lux_by_level = _by_level(lv)
+    report.lux_quantiles = list(lux_quantiles(lv))
+    if frames is not None:
+        report.frames_by_level = _by_level(lv[_nearest(lt, frames)])
 
 
 def _by_level(lux: np.ndarray) -> dict[str, int]:

@@ -167,6 +167,137 @@ def _conn_id(hdr: dict[str, bytes]) -> int:
     return cid
 
 
+class _Rebuild:
+    """The output bag and the books of one salvage: connections seen, messages copied."""
+
+    def __init__(self, src: Path, writer: Writer, report: SalvageReport) -> None:
+        self.src, self.writer, self.report = src, writer, report
+        self.conns: dict[int, dict[str, bytes]] = {}
+        self.out_conns: dict[int, object] = {}
+        self.by_key: dict[tuple[object, ...], object] = {}
+
+    def dispatch(self, hdr: dict[str, bytes] | None, data: bytes) -> None:
+        """One record outside the bag header: a connection, a message, or ignored."""
+        op = record_op(hdr)
+        try:
+            if hdr is None:
+                raise KeyError("op")
+            if op is Op.CONNECTION:
+                self._connection(hdr, data)
+            elif op is Op.MSG_DATA:
+                self._message(hdr, data)
+        except (*_RECORD_ERRORS, WriterError):
+            if op is not Op.CONNECTION:
+                self.report.lost_messages += 1  # a lost connection shows as orphaned messages
+
+    def _connection(self, hdr: dict[str, bytes], data: bytes) -> None:
+        cid = _conn_id(hdr)
+        if cid in self.conns:
+            return
+        info = _fields(data, str(self.src))
+        info.setdefault("topic", hdr.get("topic", b""))
+        if not _definition_ok(info):
+            return  # a damaged definition would make the rebuilt bag unreadable
+        self.conns[cid] = info
+
+    def _message(self, hdr: dict[str, bytes], data: bytes) -> None:
+        cid = _conn_id(hdr)
+        info = self.conns.get(cid)
+        if info is None:
+            self.report.lost_messages += 1
+            return
+        conn = self.out_conns.get(cid)
+        if conn is None:
+            conn = self.out_conns[cid] = self._out_connection(info)
+        stamp = field_time(hdr, "time")
+        if stamp is None:
+            raise KeyError("time")
+        self.writer.write(conn, stamp, data)  # type: ignore[arg-type]
+        topic = info["topic"].decode()
+        self.report.recovered[topic] = self.report.recovered.get(topic, 0) + 1
+
+    def _out_connection(self, info: dict[str, bytes]) -> object:
+        latching = info.get("latching")
+        key = (
+            info["topic"].decode(),
+            normalize_msgtype(info["type"].decode()),
+            info.get("message_definition", b"").decode(),
+            info["md5sum"].decode(),
+            info["callerid"].decode() if "callerid" in info else None,
+            int(latching.decode() or 0) if latching is not None else None,
+        )
+        if "/msg/" not in str(key[1]):  # a damaged type name the writer cannot store
+            raise ValueError(f"message type {key[1]!r} is not PACKAGE/NAME")
+        # two damaged connection records may describe one connection: the writer
+        # takes each only once
+        conn = self.by_key.get(key)
+        if conn is None:
+            conn = self.writer.add_connection(
+                key[0], key[1], msgdef=key[2], md5sum=key[3], callerid=key[4], latching=key[5]
+            )
+            self.by_key[key] = conn
+        return conn
+
+    def chunk(self, f: BinaryIO, hdr: dict[str, bytes], dlen: int) -> None:
+        """The records of a chunk, as far as its data and decompression reach; _Cut if cut off."""
+        size = self.report.size
+        data = f.read(min(dlen, _MAX_DATA, size - f.tell()))
+        kind = hdr.get("compression", b"none").decode("latin-1")
+        plain, complete = _decompress_partial(kind, data, str(self.src), chunk_limit())
+        if not plain and not complete:
+            self.report.lost_chunks += 1
+        try:
+            for rh, rd in _records(plain, str(self.src)):
+                self.dispatch(rh, rd)
+        except _Cut:
+            self.report.lost_messages += 1
+        if len(data) < dlen:
+            raise _Cut
+
+    def walk(self, f: BinaryIO, progress: Callable[[int], None] | None) -> int:
+        """Every record after the magic line; returns the offset after the last complete one."""
+        size = self.report.size
+        pos = len(MAGIC)
+        while True:
+            if progress is not None:
+                progress(pos)
+            try:
+                raw = f.read(4)
+                if not raw:
+                    break
+                if len(raw) < 4:
+                    raise _Cut
+                (hlen,) = struct.unpack("<I", raw)
+                if hlen > MAX_RECORD_HEADER:
+                    break  # garbage: everything from here is counted as lost
+                hdr = _fields(_read_exact(f, hlen, size), str(self.src))
+                (dlen,) = struct.unpack("<I", _read_exact(f, 4, size))
+                op = record_op(hdr)
+                if op is Op.BAG_HEADER:
+                    index_pos = hdr.get("index_pos", b"")
+                    self.report.was_indexed = len(index_pos) == 8 and any(index_pos)
+                    _read_exact(f, dlen, size)
+                elif op is Op.CHUNK:
+                    self.chunk(f, hdr, dlen)
+                elif dlen > _MAX_DATA:
+                    break
+                else:
+                    self.dispatch(hdr, _read_exact(f, dlen, size))
+                pos = f.tell()
+            except (_Cut, BagDamagedError):
+                break
+        return pos
+
+
+def _check_paths(src: Path, dst: Path, overwrite: bool) -> None:
+    if not src.is_file():
+        raise SourceNotFoundError(f"{src}: no such bag")
+    if dst.exists() and not overwrite:
+        raise ConfigError(f"{dst} already exists; pass --overwrite to replace it")
+    if dst.resolve() == src.resolve():
+        raise ConfigError(f"{dst}: output must differ from the damaged input")
+
+
 def salvage_bag(
     src: str | Path,
     dst: str | Path,
@@ -187,128 +318,18 @@ def salvage_bag(
         ConfigError: ``dst`` exists and ``overwrite`` is off, or equals ``src``.
     """
     src, dst = Path(src), Path(dst)
-    if not src.is_file():
-        raise SourceNotFoundError(f"{src}: no such bag")
-    if dst.exists() and not overwrite:
-        raise ConfigError(f"{dst} already exists; pass --overwrite to replace it")
-    if dst.resolve() == src.resolve():
-        raise ConfigError(f"{dst}: output must differ from the damaged input")
+    _check_paths(src, dst, overwrite)
     report = SalvageReport(str(src), str(dst), size=src.stat().st_size)
     partial = dst.with_name(dst.name + ".partial")
     partial.unlink(missing_ok=True)
     writer = Writer(partial)
     writer.open()
-    conns: dict[int, dict[str, bytes]] = {}
-    out_conns: dict[int, object] = {}
-    by_key: dict[tuple[object, ...], object] = {}
     ok = False
-
-    def on_connection(hdr: dict[str, bytes], data: bytes) -> None:
-        cid = _conn_id(hdr)
-        if cid in conns:
-            return
-        info = _fields(data, str(src))
-        info.setdefault("topic", hdr.get("topic", b""))
-        if not _definition_ok(info):
-            return  # a damaged definition would make the rebuilt bag unreadable
-        conns[cid] = info
-
-    def on_message(hdr: dict[str, bytes], data: bytes) -> None:
-        cid = _conn_id(hdr)
-        info = conns.get(cid)
-        if info is None:
-            report.lost_messages += 1
-            return
-        conn = out_conns.get(cid)
-        if conn is None:
-            latching = info.get("latching")
-            key = (
-                info["topic"].decode(),
-                normalize_msgtype(info["type"].decode()),
-                info.get("message_definition", b"").decode(),
-                info["md5sum"].decode(),
-                info["callerid"].decode() if "callerid" in info else None,
-                int(latching.decode() or 0) if latching is not None else None,
-            )
-            if "/msg/" not in str(key[1]):  # a damaged type name the writer cannot store
-                raise ValueError(f"message type {key[1]!r} is not PACKAGE/NAME")
-            # two damaged connection records may describe one connection: the
-            # writer takes each only once
-            conn = by_key.get(key)
-            if conn is None:
-                conn = writer.add_connection(
-                    key[0], key[1], msgdef=key[2], md5sum=key[3], callerid=key[4], latching=key[5]
-                )
-                by_key[key] = conn
-            out_conns[cid] = conn
-        stamp = field_time(hdr, "time")
-        if stamp is None:
-            raise KeyError("time")
-        writer.write(conn, stamp, data)  # type: ignore[arg-type]
-        topic = info["topic"].decode()
-        report.recovered[topic] = report.recovered.get(topic, 0) + 1
-
-    def dispatch(hdr: dict[str, bytes] | None, data: bytes) -> None:
-        op = record_op(hdr)
-        try:
-            if hdr is None:
-                raise KeyError("op")
-            if op is Op.CONNECTION:
-                on_connection(hdr, data)
-            elif op is Op.MSG_DATA:
-                on_message(hdr, data)
-        except (*_RECORD_ERRORS, WriterError):
-            if op is not Op.CONNECTION:
-                report.lost_messages += 1  # a lost connection shows as orphaned messages
-
     try:
         with src.open("rb") as f:
             if f.read(len(MAGIC)) != MAGIC:
                 raise SourceError(f"{src}: not a ROS1 bag (format 2.0 magic missing)")
-            pos = len(MAGIC)
-            while True:
-                if progress is not None:
-                    progress(pos)
-                try:
-                    raw = f.read(4)
-                    if not raw:
-                        break
-                    if len(raw) < 4:
-                        raise _Cut
-                    (hlen,) = struct.unpack("<I", raw)
-                    if hlen > MAX_RECORD_HEADER:
-                        break  # garbage: everything from here is counted as lost
-                    hdr = _fields(_read_exact(f, hlen, report.size), str(src))
-                    (dlen,) = struct.unpack("<I", _read_exact(f, 4, report.size))
-                    op = record_op(hdr)
-                    if op is Op.BAG_HEADER:
-                        index_pos = hdr.get("index_pos", b"")
-                        report.was_indexed = len(index_pos) == 8 and any(index_pos)
-                        _read_exact(f, dlen, report.size)
-                    elif op is Op.CHUNK:
-                        data = f.read(min(dlen, _MAX_DATA, report.size - f.tell()))
-                        cut = len(data) < dlen
-                        kind = hdr.get("compression", b"none").decode("latin-1")
-                        plain, complete = _decompress_partial(kind, data, str(src), chunk_limit())
-                        if not plain and not complete:
-                            report.lost_chunks += 1
-                        try:
-                            for rh, rd in _records(plain, str(src)):
-                                dispatch(rh, rd)
-                        except _Cut:
-                            report.lost_messages += 1
-                        if cut:
-                            raise _Cut
-                    elif dlen > _MAX_DATA:
-                        break
-                    else:
-                        dispatch(hdr, _read_exact(f, dlen, report.size))
-                    pos = f.tell()
-                except _Cut:
-                    break
-                except BagDamagedError:
-                    break
-            report.lost_bytes = report.size - pos
+            report.lost_bytes = report.size - _Rebuild(src, writer, report).walk(f, progress)
         writer.close()
         ok = True
     finally:
