@@ -315,14 +315,15 @@ class Ros1Reader(_Reader1):
     def __init__(self, path: Path, name: str | None = None) -> None:
         super().__init__(path)
         self.name = name or str(path)
+        self._path = Path(path)
         self.layout: dict[int, ChunkLayout] = {}
-        self._file = _BagFile(Path(self.path), self.name)
+        self._file = _BagFile(self._path, self.name)
         self._chunks_read: set[int] = set()
 
     def open(self) -> None:
         check_version()
         try:
-            self.layout = check_ros1_layout(Path(self.path), self.name)
+            self.layout = check_ros1_layout(self._path, self.name)
             super().open()
         except _Reader1Error as err:
             raise _damaged(self.name, f"the bag's index does not read ({err})") from err
