@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 from rosbags.highlevel import AnyReader, AnyReaderError
-from rosbags.interfaces import Connection, Nodetype
+from rosbags.interfaces import Connection, MessageDefinitionFormat, Nodetype
 from rosbags.rosbag1 import Reader as _Reader1
 from rosbags.rosbag1 import ReaderError as _Reader1Error
 from rosbags.rosbag1 import Writer, WriterError
@@ -79,6 +79,9 @@ SUPPORTED = ((0, 11, 9), (0, 12, 0))
 
 #: Bytes read at a message record: its header, and small messages whole.
 _HEAD = 4096
+#: An uncompressed chunk up to this size is read whole (one read for its many small
+#: messages); a larger one holds few large messages, read one at a time.
+_WHOLE_CHUNK = 2 << 20
 #: Bytes of a message's data that are always at hand: a header stamp lies within them.
 _STAMP_BYTES = 16
 _NUMERIC = {
@@ -395,7 +398,7 @@ class Ros1Reader(_Reader1):
 
     def _span(self, pos: int) -> _Span:
         chunk = self.chunks[pos]
-        if self.layout[pos].compression == "none":
+        if self.layout[pos].compression == "none" and chunk.datasize > _WHOLE_CHUNK:
             return _Span(chunk.datasize, None, self._file, chunk.datapos)
         data = chunk.decompressor(self._file.read(chunk.datapos, chunk.datasize))
         return _Span(len(data), data, self._file, chunk.datapos)
@@ -447,6 +450,30 @@ class BagReader(AnyReader):
         else:
             self.readers = [Ros1Reader(p, n) for p, n in pairs]
 
+    def _open(self) -> None:
+        """Open the readers and build the typestore, as rosbags does, reusing a built one.
+
+        A conversion opens one bag once per shard; parsing its message
+        definitions and generating their types is most of an open. A typestore
+        is only read from once built, so bags with the same definitions share one.
+        """
+        if self.is2:
+            super()._open()
+            return
+        assert self.stack is not None
+        for reader in self.readers:
+            self.stack.enter_context(reader)
+        connections = [c for r in self.readers for c in r.connections]
+        defs = {
+            (c.msgtype, c.msgdef.data, c.digest)
+            for c in connections
+            if c.msgdef.format == MessageDefinitionFormat.MSG
+        }
+        if connections and not defs:
+            raise AnyReaderError("Bag contains no type definitions.")
+        self.typestore = _ros1_typestore(tuple(sorted(defs)))
+        self.connections = connections
+
     def open(self) -> None:
         """Open every reader, then the message definitions.
 
@@ -494,6 +521,25 @@ class BagReader(AnyReader):
 
 
 # -- types -----------------------------------------------------------------------------------
+
+
+@functools.lru_cache(maxsize=8)
+def _ros1_typestore(defs: tuple[tuple[str, str, str], ...]) -> Typestore:
+    """The typestore of ROS1 ``(msgtype, definition, md5sum)`` triples, digests checked.
+
+    Raises:
+        AnyReaderError: a digest does not match its definition.
+        TypesysError: a definition does not parse.
+    """
+    typs: dict[str, Any] = {}
+    for msgtype, msgdef, _ in defs:
+        typs.update(get_types_from_msg(msgdef, msgtype))
+    ts = get_typestore(Stores.EMPTY)
+    ts.register(typs)
+    for msgtype, _, digest in defs:
+        if digest and (have := ts.generate_msgdef(msgtype)[1]) != digest:
+            raise AnyReaderError(f"Message type {msgtype!r} hash mismatch {have} != {digest}")
+    return ts
 
 
 def deserializer(reader: AnyReader, msgtype: str) -> Callable[[bytes], Any]:
@@ -562,6 +608,12 @@ def recording_converters(
         from rosbags.convert.converter import create_connections_converters
     except ImportError as err:  # pragma: no cover - another rosbags release
         raise _changed("it has no rosbags.convert.converter.create_connections_converters") from err
+    dest: Typestore | None = None
+    if reader.is2 == (not isinstance(writer, Writer)):
+        # the same format: rosbags would write into the reader's typestore, which
+        # this module shares between readers; give it a copy
+        dest = get_typestore(Stores.EMPTY)
+        dest.register(reader.typestore.fielddefs)
     with contextlib.redirect_stdout(io.StringIO()):
-        connmap, convmap = create_connections_converters(list(connections), None, reader, writer)
+        connmap, convmap = create_connections_converters(list(connections), dest, reader, writer)
     return dict(connmap), dict(convmap)
