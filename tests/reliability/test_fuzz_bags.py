@@ -109,18 +109,30 @@ def damage(raw: bytes, mode: str, data: st.DataObject) -> bytes:
 
 def _damaged(tmp_path: Path, bounded, bags, kind: str, mode: str, data) -> None:
     path = tmp_path / "damaged.bag"
-    path.write_bytes(damage(bags[kind], mode, data))
+    path.write_bytes(damage(bags[kind.removesuffix("-ondisk")], mode, data))
     with bounded():
         read_all(path)
         salvage_all(path, tmp_path / "fixed.bag")
 
 
-@pytest.mark.parametrize("kind", ["plain", "lz4"])
+@pytest.fixture
+def ondisk(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every uncompressed chunk read message by message from the file (as large chunks are)."""
+    from tomd_datasets.sources import _rosbags
+
+    monkeypatch.setattr(_rosbags, "_WHOLE_CHUNK", 0)
+
+
+@pytest.mark.parametrize("kind", ["plain", "lz4", "plain-ondisk"])
 @pytest.mark.parametrize("mode", ["truncate", "flip", "absurd"])
 @FUZZ
 @given(data=st.data())
-def test_damaged_bag(tmp_path: Path, bounded, bags, kind: str, mode: str, data) -> None:
+def test_damaged_bag(
+    tmp_path: Path, bounded, bags, kind: str, mode: str, data, request: pytest.FixtureRequest
+) -> None:
     """Random damage: read_all and salvage keep the contract (module docstring)."""
+    if kind.endswith("-ondisk"):
+        request.getfixturevalue("ondisk")
     _damaged(tmp_path, bounded, bags, kind, mode, data)
 
 
@@ -153,8 +165,13 @@ def _length_fields(raw: bytes) -> list[int]:
     return out
 
 
-def test_every_length_field_absurd(tmp_path: Path, bounded, bags) -> None:
+@pytest.mark.parametrize("where", ["memory", "ondisk"])
+def test_every_length_field_absurd(
+    tmp_path: Path, bounded, bags, where: str, request: pytest.FixtureRequest
+) -> None:
     """Each record length of the bag set to 2^32-1 and 2^31-1 in turn (exhaustive)."""
+    if where == "ondisk":
+        request.getfixturevalue("ondisk")
     raw = bags["plain"]
     fields = _length_fields(raw)
     assert len(fields) > 50  # bag header, connections, chunks, messages, index, chunk infos

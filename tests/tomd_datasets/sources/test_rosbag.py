@@ -93,9 +93,20 @@ def _big_events(n: int = 3):
     return out
 
 
-@pytest.mark.parametrize("compression", ["none", "lz4"])
-def test_large_messages_read_at_their_offset_decode_after_close(tmp_path, compression):
-    """Single-message reads: the samples of a closed source still decode to the written values."""
+@pytest.mark.parametrize(
+    ("compression", "whole_chunk"), [("none", 0), ("none", 2 << 20), ("lz4", 2 << 20)]
+)
+def test_large_messages_read_at_their_offset_decode_after_close(
+    tmp_path, monkeypatch, compression, whole_chunk
+):
+    """Single-message reads: the samples of a closed source still decode to the written values.
+
+    ``whole_chunk`` 0 reads every chunk message by message from the file, with
+    the data of each message over 4 KiB read only when it is decoded.
+    """
+    from tomd_datasets.sources import _rosbags
+
+    monkeypatch.setattr(_rosbags, "_WHOLE_CHUNK", whole_chunk)
     events = _big_events()
     kw = {} if compression == "none" else {"compression": "lz4"}
     bag = write_bag(tmp_path / "big.bag", events, **kw)
@@ -104,6 +115,19 @@ def test_large_messages_read_at_their_offset_decode_after_close(tmp_path, compre
         first = got[Stream.LIDAR][0].value()  # while open
     _check_values(got, events)  # after close: read from the file again
     np.testing.assert_array_equal(first.xyz(), got[Stream.LIDAR][0].value().xyz())
+
+
+def test_a_bag_cut_after_open_is_damage_when_a_message_is_read(tmp_path, monkeypatch):
+    from tomd_datasets.sources import _rosbags
+
+    monkeypatch.setattr(_rosbags, "_WHOLE_CHUNK", 0)
+    bag = write_bag(tmp_path / "big.bag", _big_events())
+    with BagSource([bag]) as src:
+        clouds = list(src.samples([Stream.LIDAR]))
+    with bag.open("r+b") as f:
+        f.truncate(bag.stat().st_size // 2)
+    with pytest.raises(BagDamagedError, match=r"big\.bag: the file ends inside the message"):
+        clouds[-1].value()
 
 
 def test_cmd_vel_without_header_uses_bag_time(bag, events):
