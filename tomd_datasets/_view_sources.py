@@ -34,7 +34,7 @@ from tomd_datasets.frames import assemble_frames
 from tomd_datasets.labels import load_mask
 from tomd_datasets.rig import PIXEL_ORIGIN, Calibration, parse_calibration
 from tomd_datasets.sources.base import SourceSpec, open_source
-from tomd_datasets.sources.released import parse_timestamp
+from tomd_datasets.timestamps import parse_timestamp
 
 __all__ = [
     "StampedFiles",

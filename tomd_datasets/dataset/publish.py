@@ -53,6 +53,7 @@ from tomd_datasets.dataset._reports import PLAN_FILE, PlanRecord, PlanSource, Sh
 from tomd_datasets.dataset.shard import read_report, report_path, shard_files
 from tomd_datasets.errors import DatasetError, TomdError
 from tomd_datasets.frames import FrameReport
+from tomd_datasets.timestamps import parse_timestamp
 
 __all__ = ["build_info", "find_work", "publish", "read_plan"]
 
@@ -91,8 +92,6 @@ def find_work(out: Path) -> Path:
 
 
 def _annotation_count(src: PlanSource, matched: set[str]) -> AnnotationCount:
-    from tomd_datasets.sources.released import parse_timestamp
-
     unreadable, unmatched = [], []
     for f in src.annotation_files:
         if f in matched:
