@@ -7,6 +7,7 @@ median of the repeats is reported, with a check that both give the same map.
 
     python benchmarks/bench_geometry.py            # full size: 128×2048 scan, 1920×1080
     python benchmarks/bench_geometry.py --quick    # small, for a smoke test
+    python benchmarks/bench_geometry.py --before REV   # also D_s against REV's project_to_depth
 """
 
 from __future__ import annotations
@@ -23,8 +24,11 @@ for _var in (
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
+import importlib.util  # noqa: E402
 import platform  # noqa: E402
+import subprocess  # noqa: E402
 import sys  # noqa: E402
+import tempfile  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -68,6 +72,27 @@ def _timed(
     return float(np.median(t_ref) * 1e3), float(np.median(t_ours) * 1e3)
 
 
+def projection_module_of(rev: str) -> Any:
+    """``tomd_datasets/geometry/projection.py`` as it was at git revision ``rev``, importable."""
+    root = Path(__file__).resolve().parents[1]
+    text = subprocess.run(
+        ["git", "show", f"{rev}:tomd_datasets/geometry/projection.py"],
+        cwd=root,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    path = Path(tempfile.mkdtemp(prefix="bench-geometry-")) / f"projection_{rev}.py"
+    path.write_text(text, encoding="utf-8")
+    spec = importlib.util.spec_from_file_location(f"projection_{rev}", path)
+    assert spec is not None
+    assert spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="small scan and image, 3 repeats")
@@ -76,6 +101,14 @@ def main(argv: list[str] | None = None) -> int:
         "--interleave", action="store_true", help="alternate single calls instead of blocks"
     )
     parser.add_argument("--memory", action="store_true", help="also report peak allocations")
+    parser.add_argument(
+        "--projection-only", action="store_true", help="time D_s only (no IP_Basic)"
+    )
+    parser.add_argument(
+        "--before",
+        metavar="REV",
+        help="also time D_s against project_to_depth of this git revision",
+    )
     args = parser.parse_args(argv)
 
     cv2.setNumThreads(1)
@@ -111,6 +144,15 @@ def main(argv: list[str] | None = None) -> int:
             lambda: projection.project_to_depth(xyz, calib),
         )
     ]
+    if args.before:
+        before = projection_module_of(args.before)
+        cases.append(
+            (
+                f"D_s vs {args.before}"[:34],
+                lambda: before.project_to_depth(xyz, calib),
+                lambda: projection.project_to_depth(xyz, calib),
+            )
+        )
     variants = [
         ("fill_in_fast (bilateral)", completion.fill_in_fast, {}),
         (
@@ -124,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
         completion.fill_in_fast: fill_in_fast_reference,
         completion.fill_in_multiscale: fill_in_multiscale_reference,
     }
-    for name, fn, kw in variants:
+    for name, fn, kw in [] if args.projection_only else variants:
         ref_fn = refs[fn]
         cases.append(
             (

@@ -28,13 +28,16 @@ Conventions chosen here (state them when you report numbers):
   implementation agree bit for bit.
 
 Speed. :func:`project_to_depth` works through the cloud in chunks (small,
-cache-resident temporaries), drops points behind the camera before computing
-their pixels, and resolves duplicates without sorting: the float32 depth's bit
-pattern is monotone in the depth, so ``0x7F800000 − bits(z)`` is a positive
-key that a ``np.maximum.at`` z-buffer on a zeroed int32 image keeps for the
-nearest point; the winners' bits are then written back in place, and the
-buffer, viewed as float32, is the map. ``_project_reference`` (all points,
-lexsort by pixel then depth) is the oracle and the benchmark baseline.
+cache-resident scratch buffers, reused, every operation writing into them):
+camera z and x and the column ``u`` for every point, then the row ``v``, the
+rounding and the exact bounds only for the points in front of the camera whose
+``u`` is within half a pixel of the image (about a quarter of a 360° scan).
+Duplicates are resolved without sorting: the float32 depth's bit pattern is
+monotone in the depth, so ``0x7F800000 − bits(z)`` is a positive key that a
+``np.maximum.at`` z-buffer on a zeroed int32 image keeps for the nearest point;
+the winners' bits are then written back in place, and the buffer, viewed as
+float32, is the map. ``_project_reference`` (all points, lexsort by pixel then
+depth) is the oracle and the benchmark baseline.
 """
 
 from __future__ import annotations
@@ -264,18 +267,20 @@ def project_to_depth(
     """
     ou, ov, width, height = _resolve(calib, offset, image_size, rounding)
     pts = _checked_points(xyz)
-    # One int32 buffer serves as z-buffer and, reinterpreted, as the result.
-    buf = np.zeros(height * width, dtype=np.int32)
+    frame = _Frame(calib, ou, ov, width, height, rounding)
+    scratch = _Scratch(min(_CHUNK, pts.shape[0]))
     lins: list[IntArray] = []
     keys: list[npt.NDArray[np.int32]] = []
-    # Chunks keep every temporary small (cache-resident, and recycled by the
-    # allocator instead of being page-faulted in afresh for each frame).
+    # Chunks keep every temporary small and cache-resident; the scratch
+    # buffers are reused from chunk to chunk instead of being allocated afresh.
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         for s in range(0, pts.shape[0], _CHUNK):
-            found = _project_chunk(pts[s : s + _CHUNK], calib, ou, ov, width, height, rounding)
+            found = _project_chunk(pts[s : s + _CHUNK], frame, scratch)
             if found is not None:
                 lins.append(found[0])
                 keys.append(found[1])
+    # One int32 buffer serves as z-buffer and, reinterpreted, as the result.
+    buf = np.zeros(height * width, dtype=np.int32)
     if not lins:
         return buf.view(np.float32).reshape(height, width)
     lin = np.concatenate(lins)
@@ -288,47 +293,145 @@ def project_to_depth(
     return buf.view(np.float32).reshape(height, width)
 
 
-#: Points per chunk in :func:`project_to_depth`.
-_CHUNK = 32768
+#: Points per chunk in :func:`project_to_depth` (its float64 temporaries: 128 kB each).
+_CHUNK = 16384
+
+
+class _Frame(NamedTuple):
+    """What :func:`_project_chunk` needs of the rig and the image."""
+
+    calib: Calibration
+    ou: int
+    ov: int
+    width: int
+    height: int
+    rounding: str
+
+
+class _Scratch:
+    """Reused per-chunk buffers: the chunk's coordinates as contiguous float64 columns,
+    camera z and x, the column ``u`` and a temporary, and two boolean masks."""
+
+    def __init__(self, n: int) -> None:
+        n = max(n, 1)
+        self.cols = np.empty((3, n))
+        self.work = np.empty((4, n))
+        self.masks = np.empty((2, n), dtype=bool)
+
+
+def _affine_into(
+    cols: Float64Array, r: Float64Array, t: float, out: Float64Array, tmp: Float64Array
+) -> None:
+    """``out = r[0] * x + r[1] * y + r[2] * z + t``: the operations and their order of
+    :func:`_camera_z` and :func:`_pixels`, so the float64 results are the same bits."""
+    x, y, z = cols
+    np.multiply(x, r[0], out=out)
+    np.multiply(y, r[1], out=tmp)
+    out += tmp
+    np.multiply(z, r[2], out=tmp)
+    out += tmp
+    out += t
+
+
+def _round_fast(a: Float64Array, rounding: str) -> Float64Array:
+    """:func:`_round`'s integers in fewer passes (``np.rint``, then the exact halves fixed).
+
+    ``a − rint(a)`` is exact (the two are within 0.5 of each other), so a tie is
+    found exactly, and ``a ± 0.5`` is an integer, exactly, for those. ``±0`` and
+    ``0`` may differ from :func:`_round`'s in sign only, which no pixel index sees.
+    """
+    r = np.rint(a)
+    if rounding == "half_even":
+        return r
+    d = np.subtract(a, r)
+    np.abs(d, out=d)
+    ties = np.flatnonzero(d == 0.5)
+    if ties.size:
+        at = a[ties]
+        r[ties] = at + np.copysign(0.5, at)
+    return r
 
 
 def _project_chunk(
-    p: npt.NDArray[np.floating],
-    calib: Calibration,
-    ou: int,
-    ov: int,
-    width: int,
-    height: int,
-    rounding: str,
+    p: npt.NDArray[np.floating], frame: _Frame, scratch: _Scratch
 ) -> tuple[IntArray, npt.NDArray[np.int32]] | None:
     """Linear pixel index and z-buffer key of the points of ``p`` that land in the image.
 
-    Arithmetic is float64 even for float32 ``p`` (a float64 scalar times a
-    float32 array is float64 under numpy's promotion rules, and exact
-    float32→float64 conversion makes it equal to converting first), so the
-    results match :func:`project_points` bit for bit.
+    Arithmetic is float64 even for float32 ``p`` (the conversion is exact), with
+    the operations of :func:`project_points` in their order, so the results
+    match it bit for bit. Work on every point: camera z and x, and the column
+    ``u``; a point behind the camera or whose ``u`` is more than half a pixel
+    outside the image cannot land in it whatever the rounding, so the row
+    ``v``, the rounding and the exact bounds are computed for the others only.
     """
-    R, t = calib.R, calib.t
-    zc = _camera_z(p, R, t)
-    # Cheap cut first: about half of a 360° scan is behind the camera.
-    # (z' > 0 is False for NaN.)
-    front = np.flatnonzero(zc > 0)
-    if front.size == 0:
+    calib, ou, width = frame.calib, frame.ou, frame.width
+    R, t, K = calib.R, calib.t, calib.K
+    m = p.shape[0]
+    cols = scratch.cols[:, :m]
+    np.copyto(cols, p.T)
+    zc, xc, u, tmp = scratch.work[:, :m]
+    _affine_into(cols, R[2], t[2], zc, tmp)
+    _affine_into(cols, R[0], t[0], xc, tmp)
+    if K[0, 1] != 0:
+        # a skewed K: u needs y' too (an unskewed K's 0 · y' adds ±0 or, for a
+        # non-finite y', a NaN that the bounds on v reject anyway)
+        _affine_into(cols, R[1], t[1], tmp, u)
+        tmp *= K[0, 1]
+        np.multiply(xc, K[0, 0], out=u)
+        u += tmp
+    else:
+        np.multiply(xc, K[0, 0], out=u)
+    np.multiply(zc, K[0, 2], out=tmp)
+    u += tmp
+    u /= zc
+    near, cut = scratch.masks[:, :m]
+    np.greater(zc, 0, out=near)  # False for NaN
+    np.greater(u, ou - 1, out=cut)
+    near &= cut
+    np.less(u, width + ou, out=cut)
+    near &= cut
+    cand = np.flatnonzero(near)
+    if cand.size == 0:
         return None
-    q = np.take(p, front, axis=0)
-    zq = zc[front]
-    ur, vr = _pixels(q, zq, calib, rounding)
+    return _finish_chunk(p, cols[:, cand], zc[cand], u[cand], cand, frame)
+
+
+def _finish_chunk(
+    p: npt.NDArray[np.floating],
+    cols: Float64Array,
+    zq: Float64Array,
+    uq: Float64Array,
+    cand: IntArray,
+    frame: _Frame,
+) -> tuple[IntArray, npt.NDArray[np.int32]] | None:
+    """:func:`_project_chunk` for its candidates ``cand`` (coordinates ``cols``, camera z
+    ``zq``, column ``uq``): the row, the rounding, the exact bounds, the keys."""
+    calib, ou, ov, width, height = frame.calib, frame.ou, frame.ov, frame.width, frame.height
+    R, t, K = calib.R, calib.t, calib.K
+    yc = np.empty_like(zq)
+    tmp = np.empty_like(zq)
+    _affine_into(cols, R[1], t[1], yc, tmp)
+    v = np.multiply(yc, K[1, 1], out=yc)
+    np.multiply(zq, K[1, 2], out=tmp)
+    v += tmp
+    v /= zq
+    ur = _round_fast(uq, frame.rounding)
+    vr = _round_fast(v, frame.rounding)
+    ur -= ou
+    vr -= ov
     # Bounds tested on the float values (before any cast) so that huge or
     # NaN coordinates cannot overflow an integer conversion.
-    keep = (ur >= ou) & (ur < width + ou) & (vr >= ov) & (vr < height + ov) & (zq < np.inf)
+    keep = (ur >= 0) & (ur < width) & (vr >= 0) & (vr < height) & (zq < np.inf)
     # An all-zero ("no return") point has z' == t_z exactly; test only those.
     suspects = np.flatnonzero(zq == t[2])
     if suspects.size:
-        keep[suspects[~np.any(q[suspects] != 0, axis=1)]] = False
+        keep[suspects[~np.any(p[cand[suspects]] != 0, axis=1)]] = False
     sel = np.flatnonzero(keep)
     if sel.size == 0:
         return None
-    lin = (vr[sel].astype(np.int64) - ov) * width + (ur[sel].astype(np.int64) - ou)
+    vr *= width
+    vr += ur  # an integer below 2**31: exact in float64
+    lin = vr[sel].astype(np.int64)
     key = _INF_BITS - zq[sel].astype(np.float32).view(np.int32)
     return lin, key
 

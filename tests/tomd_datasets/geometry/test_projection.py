@@ -10,6 +10,8 @@ from hypothesis import strategies as st
 from tomd_datasets.errors import GeometryError
 from tomd_datasets.geometry.projection import (
     _project_reference,
+    _round,
+    _round_fast,
     project_points,
     project_to_depth,
 )
@@ -270,3 +272,38 @@ def test_bad_arguments_raise_geometry_error():
         project_to_depth(p, simple_calib(), offset=(1.5, 1))  # type: ignore[arg-type]
     with pytest.raises(GeometryError, match="4"):
         project_to_depth(np.zeros((2, 4)), simple_calib())
+
+
+# -- the fast path's own pieces -----------------------------------------------------------
+
+
+@pytest.mark.parametrize("rounding", ["half_away", "half_even"])
+def test_fast_rounding_gives_the_reference_integers(rounding):
+    halves = [0.49999999999999994, 0.5, 1.5, 2.5, -0.5, -1.5, -2.5, -0.49999999999999994]
+    large = [2.0**52 - 0.5, 2.0**52, -(2.0**52) + 0.5, 1919.5, 1079.5, 1e300, -1e300]
+    edges = np.array([*halves, 0.0, -0.0, *large])
+    rng = np.random.default_rng(7)
+    a = np.concatenate(
+        [edges, rng.uniform(-3000, 3000, 5000), np.round(rng.normal(0, 9, 999) * 2) / 2]
+    )
+    np.testing.assert_array_equal(_round_fast(a.copy(), rounding), _round(a.copy(), rounding))
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 300))
+def test_fast_equals_reference_with_a_skewed_k_and_extreme_points(seed, n):
+    rng = np.random.default_rng(seed)
+    calib = simple_calib(cx=20.5, cy=15.0, size=(40, 30), f=30.0)
+    K = calib.K.copy()
+    K[0, 1] = 0.75  # skew: u depends on y' too
+    skewed = Calibration(R=calib.R, t=np.array([0.1, -0.2, 0.05]), K=K, image_size=(40, 30))
+    pts = np.round(rng.uniform(-20, 20, (n, 3)) * 4) / 4
+    kinds = rng.random(n)
+    pts[kinds < 0.05] = 0.0
+    pts[(kinds >= 0.05) & (kinds < 0.1), 0] = 1e300  # overflows to inf in the products
+    pts[(kinds >= 0.1) & (kinds < 0.13), 2] = -np.inf
+    for c in (skewed, calib):
+        fast = project_to_depth(pts, c)
+        with np.errstate(over="ignore"):  # the reference casts z' = 1e300 to float32 inf
+            ref = _project_reference(pts, c)
+        np.testing.assert_array_equal(fast.view(np.int32), ref.view(np.int32))
