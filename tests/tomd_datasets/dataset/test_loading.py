@@ -90,6 +90,8 @@ def test_decoder_rejects_bad_settings():
         Decoder(modalities=("rgb", "normals"))
     with pytest.raises(ConfigError, match="positive"):
         Decoder(size=(0, 10))
+    with pytest.raises(ConfigError, match="mask_dtype"):
+        Decoder(mask_dtype="uint8")
 
 
 # -- the fast decoder's values, against the plain reference ---------------------------------
@@ -291,3 +293,20 @@ def test_batch_decoding_equals_row_decoding(converted):
                 assert torch.equal(whole[key][i], value), key
             else:
                 assert whole[key][i] == value, key
+
+
+@pytest.mark.parametrize("size", [None, (32, 18)])
+def test_int8_mask_holds_the_int64_values(converted, size):
+    from tomd_datasets.dataset.loading import IGNORE_INDEX
+
+    batch = _raw_split(converted, "validation")[:3]
+    batch["mask"][1] = None  # an unlabelled frame: IGNORE_INDEX (-100) fits int8
+    wide, narrow = Decoder(size), Decoder(size, mask_dtype="int8")
+    a, b = wide(batch)["mask"], narrow(batch)["mask"]
+    assert a.dtype == torch.int64
+    assert b.dtype == torch.int8
+    assert torch.equal(b.long(), a)
+    assert bool((a[1] == IGNORE_INDEX).all())
+    assert set(a[0].unique().tolist()) == {0, 1}
+    ds = load(converted, "annotated", split="validation", mask_dtype="int8", modalities=("rgb",))
+    assert ds[0]["mask"].dtype == torch.int8
