@@ -18,8 +18,9 @@ or takes a converted repository (``--repo``), then, in one run:
    gt_image) that only decodes them (``cv2.imdecode``, as tensors, no
    conversion): milliseconds per sample and the ratio, with torch's
    ``default_collate`` and with ``tomd_datasets.dataset.collate`` (no second
-   copy of a decoded batch); ``--before REV`` adds the loader of that git
-   revision, in the same process;
+   copy of a decoded batch), and with ``mask_dtype="int8"``; ``--before REV``
+   adds the loader of that git revision, in the same process (``--floor-only``:
+   this section alone);
 5. at ``--train-size``: the same DataLoader over ``load`` against the PNG
    folder decoded by the same :class:`Decoder`;
 6. a training epoch at ``--train-size`` from the full-size store and from the
@@ -30,7 +31,7 @@ or takes a converted repository (``--repo``), then, in one run:
 The ``datasets`` cache is a fresh folder inside the run's temporary folder.
 
     python benchmarks/bench_dataset.py [--quick] [--repo DIR] [--train-size 640x360]
-        [--workers 2] [--before REV]
+        [--workers 2] [--before REV] [--floor-only]
 """
 
 from __future__ import annotations
@@ -311,12 +312,14 @@ def floor_table(repo: Path, orfd: Path, args: argparse.Namespace, tmp: Path) -> 
             sets = {
                 "floor": PngFloor(orfd, subs),
                 "load": load(repo, "annotated", split="train", modalities=mods),
+                "int8": load(repo, "annotated", split="train", modalities=mods, mask_dtype="int8"),
             }
             if before is not None:
                 sets["before"] = before.load(repo, "annotated", split="train", modalities=mods)
             ms = ms_per_sample(sets, workers, args.epochs, cfn)
             floor = ms["floor"]
             line = f"PNG floor {floor:6.1f} | load {ms['load']:6.1f} (x{ms['load'] / floor:.2f})"
+            line += f" | int8 mask {ms['int8']:6.1f} (x{ms['int8'] / floor:.2f})"
             if before is not None:
                 line += f" | {args.before}'s load {ms['before']:6.1f} (x{ms['before'] / floor:.2f})"
             print(f"  {workers} workers, {cname:<15} {label:<15} {line}")
@@ -408,6 +411,11 @@ def main() -> None:
         "--epochs", type=int, default=5, help="timed passes over the frames when loading"
     )
     ap.add_argument("--before", metavar="REV", help="also time the loader of this git revision")
+    ap.add_argument(
+        "--floor-only",
+        action="store_true",
+        help="only the loader against the PNG floor (section 4; one conversion, --num-proc 1)",
+    )
     args = ap.parse_args()
     size_text = args.train_size or ("160x90" if args.quick else "640x360")
     w, h = (int(v) for v in size_text.lower().split("x"))
@@ -421,14 +429,19 @@ def main() -> None:
             frames = synth(tmp / "synth", args.quick)
             print(f"synthesised {frames} frames in {time.perf_counter() - t0:.1f} s ({tmp})")
             rates = {}
-            for n in (1, 2):
+            for n in (1,) if args.floor_only else (1, 2):
                 dt = timed_convert(tmp / "synth" / "bags", tmp / f"repo{n}", n)
                 rates[n] = frames / dt
                 print(f"convert --num-proc {n}: {dt:6.1f} s, {rates[n]:6.2f} frames/s")
-            print(f"scaling 1 -> 2 processes: x{rates[2] / rates[1]:.2f}")
+            if not args.floor_only:
+                print(f"scaling 1 -> 2 processes: x{rates[2] / rates[1]:.2f}")
             repo = tmp / "repo1"
         else:
             repo = args.repo
+        if args.floor_only:
+            write_orfd(repo, tmp / "orfd")
+            floor_table(repo, tmp / "orfd", args, tmp)
+            return
 
         rows, per_col = column_bytes(repo)
         total = sum(per_col.values())
