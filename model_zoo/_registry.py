@@ -11,6 +11,7 @@ class and ``model_zoo.from_pretrained`` can dispatch on it.
 from __future__ import annotations
 
 import fnmatch
+import functools
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -24,6 +25,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "ModelSpec",
+    "entry_point",
     "get_architecture",
     "get_model_spec",
     "list_models",
@@ -108,6 +110,32 @@ def register_model(spec: ModelSpec) -> Callable[[Callable[..., ModelT]], Callabl
         _model_entrypoints[spec.name] = fn
         _model_specs[spec.name] = spec
         return fn
+
+    return decorator
+
+
+def entry_point(
+    specs: Mapping[str, ModelSpec],
+) -> Callable[[Callable[..., ModelT]], Callable[..., ModelT]]:
+    """Register ``fn`` under its own name (as timm's ``register_model``), with ``specs[name]``.
+
+    ``fn(name, **kwargs)`` builds the model; the registered entry point is
+    ``fn`` with ``name`` given, so each name is written once, in its ``def``.
+
+    Raises:
+        ModelError: ``specs`` has no entry of that name, or it is registered twice.
+    """
+
+    def decorator(fn: Callable[..., ModelT]) -> Callable[..., ModelT]:
+        name = fn.__name__
+        if name not in specs:
+            raise ModelError(f"model {name!r} has no configuration")
+
+        @functools.wraps(fn)
+        def entry(**kwargs: Any) -> ModelT:
+            return fn(name, **kwargs)
+
+        return register_model(specs[name])(entry)
 
     return decorator
 

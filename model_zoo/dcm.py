@@ -48,8 +48,7 @@ Architecture (TOMD paper, section IV-A; DMNet, He et al., ICCV 2019)::
 
 from __future__ import annotations
 
-import functools
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -78,7 +77,7 @@ from ._dcm_blocks import (
 )
 from ._inputs import INPUTS
 from ._layers import InputBatchNorm, split_batchnorms
-from ._registry import ModelSpec, register_architecture, register_model
+from ._registry import ModelSpec, entry_point, register_architecture
 from .errors import ModelError
 from .hub import HubModel
 
@@ -429,19 +428,7 @@ default_cfgs: dict[str, ModelSpec] = {
 # -- entry points -----------------------------------------------------------------
 
 
-def _entry_point(fn: Callable[..., DynamicFusionNet]) -> Callable[..., DynamicFusionNet]:
-    """Register ``fn`` under its own name (as timm's ``register_model``), with that name's spec.
-
-    ``fn(name, **kwargs)`` builds the model; the registered entry point is
-    ``fn`` with ``name`` given, so each name is written once, in its ``def``.
-    """
-    name = fn.__name__
-
-    @functools.wraps(fn)
-    def entry(**kwargs: Any) -> DynamicFusionNet:
-        return fn(name, **kwargs)
-
-    return register_model(default_cfgs[name])(entry)
+_entry_point = entry_point(default_cfgs)
 
 
 @_entry_point

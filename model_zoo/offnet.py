@@ -44,7 +44,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ._layers import ConvBNReLU, DropPath
-from ._registry import ModelSpec, register_architecture, register_model
+from ._registry import ModelSpec, entry_point, register_architecture
 from .errors import ModelError
 from .hub import HubModel
 
@@ -448,38 +448,41 @@ def _create(name: str, **kwargs: Any) -> OFFNet:
 # -- default configurations ---------------------------------------------------------
 
 default_cfgs: dict[str, ModelSpec] = {
-    "offnet_rgb_dd": ModelSpec(
-        name="offnet_rgb_dd",
-        family="offnet",
-        fusion="baseline",
-        inputs=("rgb", "dense_depth", "intrinsics"),
-        description=(
-            "OFF-Net baseline (ORFD, Min et al., ICRA 2022): RGB + surface normals from D_d and "
-            "K, MiT-B2 encoder with gated fusion after stage 1, SegFormer decoder."
+    spec.name: spec
+    for spec in (
+        ModelSpec(
+            name="offnet_rgb_dd",
+            family="offnet",
+            fusion="baseline",
+            inputs=("rgb", "dense_depth", "intrinsics"),
+            description=(
+                "OFF-Net baseline (ORFD, Min et al., ICRA 2022): RGB + surface normals from D_d "
+                "and K, MiT-B2 encoder with gated fusion after stage 1, SegFormer decoder."
+            ),
+            kwargs={
+                "embed_dims": (64, 128, 320, 512),
+                "depths": (3, 4, 6, 3),
+                "num_heads": (1, 2, 5, 8),
+                "sr_ratios": (8, 4, 2, 1),
+                "decoder_dim": 256,
+            },
+            tiny_kwargs={
+                "embed_dims": (16, 32, 48, 64),
+                "depths": (1, 1, 1, 1),
+                "num_heads": (1, 1, 2, 2),
+                "decoder_dim": 32,
+                "drop_path_rate": 0.0,
+            },
+            # Table III of the TOMD paper (A100).
+            paper={"overall": {"accuracy": 95.70, "iou": 84.70, "f1": 91.70, "fps": 15.65}},
         ),
-        kwargs={
-            "embed_dims": (64, 128, 320, 512),
-            "depths": (3, 4, 6, 3),
-            "num_heads": (1, 2, 5, 8),
-            "sr_ratios": (8, 4, 2, 1),
-            "decoder_dim": 256,
-        },
-        tiny_kwargs={
-            "embed_dims": (16, 32, 48, 64),
-            "depths": (1, 1, 1, 1),
-            "num_heads": (1, 1, 2, 2),
-            "decoder_dim": 32,
-            "drop_path_rate": 0.0,
-        },
-        # Table III of the TOMD paper (A100).
-        paper={"overall": {"accuracy": 95.70, "iou": 84.70, "f1": 91.70, "fps": 15.65}},
     )
 }
 
 # -- entry points -----------------------------------------------------------------
 
 
-@register_model(default_cfgs["offnet_rgb_dd"])
-def offnet_rgb_dd(**kwargs: Any) -> OFFNet:
+@entry_point(default_cfgs)
+def offnet_rgb_dd(name: str, **kwargs: Any) -> OFFNet:
     """OFF-Net with MiT-B2, RGB + normals from dense depth."""
-    return _create("offnet_rgb_dd", **kwargs)
+    return _create(name, **kwargs)
