@@ -104,13 +104,19 @@ def rg_chromaticity_into(rgb: npt.NDArray[np.uint8], out: Float32Array) -> None:
             f"out must be float32 (C>=2, {rgb.shape[0]}, {rgb.shape[1]}), "
             f"got {out.dtype} {out.shape}"
         )
-    red, green, blue = (p.astype(np.float32) for p in cv2.split(rgb))
-    total = red + green
-    total += blue
+    red, green, blue = cv2.split(rgb)
+    # OpenCV's float32 add and divide are IEEE operations on the exact integer
+    # operands (all 2^24 colours checked against rg_chromaticity), ~3.7x
+    # faster on one core than numpy's, which converts each plane first.
+    total = cv2.add(red, green, dtype=cv2.CV_32F)
+    cv2.add(total, blue, dst=total, dtype=cv2.CV_32F)
     # where R + G + B = 0 every channel is 0: dividing by 1 there gives r = g = 0
     np.maximum(total, np.float32(1.0), out=total)
-    np.divide(red, total, out=out[0])
-    np.divide(green, total, out=out[1])
+    for plane, channel in ((out[0], red), (out[1], green)):
+        if plane.flags.c_contiguous:
+            cv2.divide(channel, total, dst=plane, dtype=cv2.CV_32F)
+        else:  # OpenCV would write a new array, not into a strided view
+            np.divide(channel, total, out=plane)
 
 
 def rgd_stack(

@@ -122,3 +122,16 @@ def test_rg_chromaticity_into_checks_shapes():
         rg_chromaticity_into(img.astype(np.float32), np.zeros((2, 4, 5), np.float32))
     with pytest.raises(GeometryError, match="out must be"):
         rg_chromaticity_into(img, np.zeros((2, 5, 4), np.float32))
+
+
+def test_rg_chromaticity_into_writes_strided_planes():
+    # planes that are not contiguous (every other column of a wider buffer)
+    rng = np.random.default_rng(3)
+    img = rng.integers(0, 256, (7, 9, 3), dtype=np.uint8)
+    wide = np.full((2, 7, 18), -1.0, np.float32)
+    out = wide[:, :, ::2]
+    rg_chromaticity_into(img, out)
+    want = rg_chromaticity(img)
+    assert np.array_equal(out[0], want[:, :, 0])
+    assert np.array_equal(out[1], want[:, :, 1])
+    assert (wide[:, :, 1::2] == -1.0).all()
