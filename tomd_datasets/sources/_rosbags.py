@@ -9,7 +9,8 @@ rosbags reads ROS1 bags, ROS2 bag folders and MCAP files. This adapter:
   reading caps decompression at each chunk's declared size, and whose messages
   are read one at a time at their index offset (:meth:`Ros1Reader.entries`):
   from an uncompressed chunk only the record and its first bytes are read, the
-  data when a caller asks (:class:`Payload`);
+  data when a caller asks (:class:`Payload`, with the file and chunk spans it
+  reads from, in :mod:`._payloads`: a part of this adapter kept in its own file);
 - tells damage by exception type and by what it checks itself: every failure
   leaves here as a :class:`~tomd_datasets.errors.SourceError` subclass (or a
   :class:`~tomd_datasets.errors.DependencyError` for another rosbags release);
@@ -28,10 +29,9 @@ import io
 import re
 import sqlite3
 import struct
-import threading
 from collections.abc import Callable, Collection, Iterator, Sequence
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any
 
 from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.interfaces import Connection, MessageDefinitionFormat, Nodetype
@@ -46,6 +46,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
 from tomd_datasets.errors import BagDamagedError, DependencyError, SourceError, SourceNotFoundError
+from tomd_datasets.sources._payloads import STAMP_BYTES, BagFile, Payload, Span
 from tomd_datasets.sources._ros1 import (
     MAX_RECORD_HEADER,
     Op,
@@ -82,8 +83,6 @@ _HEAD = 4096
 #: An uncompressed chunk up to this size is read whole (one read for its many small
 #: messages); a larger one holds few large messages, read one at a time.
 _WHOLE_CHUNK = 2 << 20
-#: Bytes of a message's data that are always at hand: a header stamp lies within them.
-_STAMP_BYTES = 16
 _NUMERIC = {
     "float32",
     "float64",
@@ -149,107 +148,14 @@ def _damaged(name: str, what: str) -> BagDamagedError:
     return BagDamagedError(f"{name}: {what}; try `tomd salvage`")
 
 
-# -- message payloads --------------------------------------------------------------------
-
-
-class _BagFile:
-    """A bag file for payload reads: open while its reader is, reopened for a late read."""
-
-    def __init__(self, path: Path, name: str) -> None:
-        self.path, self.name = path.resolve(), name
-        self._f: BinaryIO | None = None
-        self._lock = threading.Lock()
-
-    def open(self) -> None:
-        self._f = self.path.open("rb", buffering=0)
-
-    def close(self) -> None:
-        with self._lock:
-            f, self._f = self._f, None
-        if f is not None:
-            f.close()
-
-    def read(self, offset: int, n: int) -> bytes:
-        """``n`` bytes at ``offset``, or BagDamagedError when the file no longer holds them."""
-        try:
-            with self._lock:
-                if self._f is not None:
-                    return self._read(self._f, offset, n)
-            with self.path.open("rb", buffering=0) as f:  # its reader closed: a late decode
-                return self._read(f, offset, n)
-        except OSError as err:
-            raise BagDamagedError(f"{self.name}: cannot read byte {offset} ({err})") from err
-
-    def _read(self, f: BinaryIO, offset: int, n: int) -> bytes:
-        f.seek(offset)
-        data = f.read(n)
-        while len(data) < n:  # a short read: rare on a regular file
-            more = f.read(n - len(data))
-            if not more:
-                raise BagDamagedError(
-                    f"{self.name}: the file ends inside the message at byte {offset} "
-                    "(changed since it was opened?)"
-                )
-            data += more
-        return data
-
-
-class Payload:
-    """One message's serialised bytes: size and first bytes at hand, the rest read on demand.
-
-    ``head`` holds at least ``min(size, 16)`` bytes (a header stamp is within
-    them); :meth:`read` returns all ``size`` bytes, reading them from the bag
-    if they are not held (a large message of an uncompressed chunk).
-    """
-
-    __slots__ = ("_data", "_file", "_offset", "head", "size")
-
-    def __init__(
-        self, size: int, head: bytes, data: bytes | None, file: _BagFile | None, offset: int
-    ) -> None:
-        self.size, self.head = size, head
-        self._data, self._file, self._offset = data, file, offset
-
-    @staticmethod
-    def of(data: bytes) -> Payload:
-        """A payload held in memory."""
-        return Payload(len(data), data[:_STAMP_BYTES], data, None, 0)
-
-    def read(self) -> bytes:
-        if self._data is not None:
-            return self._data
-        assert self._file is not None
-        return self._file.read(self._offset, self.size)
-
-
-class _Span:
-    """The data of one chunk: bytes in memory (a decompressed chunk) or on disk."""
-
-    def __init__(self, size: int, buf: bytes | None, file: _BagFile, base: int) -> None:
-        self.size, self.buf, self.file, self.base = size, buf, file, base
-
-    def read(self, pos: int, n: int) -> bytes:
-        n = min(n, self.size - pos)
-        if self.buf is not None:
-            return self.buf[pos : pos + n]
-        return self.file.read(self.base + pos, n)
-
-    def payload(self, pos: int, size: int, have: bytes) -> Payload:
-        """The ``size`` data bytes at ``pos``, of which ``have`` are already read."""
-        if len(have) >= size:
-            return Payload.of(have[:size])
-        if self.buf is not None:
-            return Payload.of(self.buf[pos : pos + size])
-        if len(have) < _STAMP_BYTES:
-            have = self.read(pos, _STAMP_BYTES)
-        return Payload(size, have[:_STAMP_BYTES], None, self.file, self.base + pos)
+# -- message records ---------------------------------------------------------------------
 
 
 def _u32(buf: bytes, pos: int) -> int:
     return int.from_bytes(buf[pos : pos + 4], "little")
 
 
-def _message_at(span: _Span, offset: int, name: str) -> tuple[int, int, Payload]:
+def _message_at(span: Span, offset: int, name: str) -> tuple[int, int, Payload]:
     """(connection id, record time, payload) of the message record an index entry points at.
 
     Connection records before it are skipped, as rosbags does. Every length is
@@ -262,7 +168,7 @@ def _message_at(span: _Span, offset: int, name: str) -> tuple[int, int, Payload]
         hlen = _u32(head, 0) if len(head) >= 4 else -1
         if hlen < 0 or hlen > MAX_RECORD_HEADER or pos + 8 + hlen > span.size:
             raise _damaged(name, f"a record at chunk offset {pos} runs past its chunk")
-        need = 8 + hlen + _STAMP_BYTES
+        need = 8 + hlen + STAMP_BYTES
         if len(head) < need and pos + len(head) < span.size:  # a long header: read on
             head = span.read(pos, need)
         fields = parse_header(head[4 : 4 + hlen])
@@ -320,7 +226,7 @@ class Ros1Reader(_Reader1):
         self.name = name or str(path)
         self._path = Path(path)
         self.layout: dict[int, ChunkLayout] = {}
-        self._file = _BagFile(self._path, self.name)
+        self._file = BagFile(self._path, self.name)
         self._chunks_read: set[int] = set()
 
     def open(self) -> None:
@@ -370,7 +276,7 @@ class Ros1Reader(_Reader1):
         """
         connmap = {c.id: c for c in self.connections}
         indexes: list[list[IndexData]] = [self.indexes[c.id] for c in connections]
-        cached: tuple[int, _Span | None] = (-1, None)
+        cached: tuple[int, Span | None] = (-1, None)
         for entry in heapq.merge(*indexes):
             if start is not None and entry.time < start:
                 continue
@@ -396,12 +302,12 @@ class Ros1Reader(_Reader1):
                 )
             yield conn, time, payload
 
-    def _span(self, pos: int) -> _Span:
+    def _span(self, pos: int) -> Span:
         chunk = self.chunks[pos]
         if self.layout[pos].compression == "none" and chunk.datasize > _WHOLE_CHUNK:
-            return _Span(chunk.datasize, None, self._file, chunk.datapos)
+            return Span(chunk.datasize, None, self._file, chunk.datapos)
         data = chunk.decompressor(self._file.read(chunk.datapos, chunk.datasize))
-        return _Span(len(data), data, self._file, chunk.datapos)
+        return Span(len(data), data, self._file, chunk.datapos)
 
 
 class _Ros2Reader(_Reader2):
