@@ -21,21 +21,24 @@ does not grow with the recording's length. Samples are decoded only when used.
 dropped by reason; ``kept + dropped == read`` always (checked on construction
 of the summary). Annotations are matched to frames by
 :func:`match_annotations`, which reports those that match no frame.
+
+The sample buffers and the interpolation live in :mod:`._frame_samples`, the
+annotation matching in :mod:`._annotations` (its names re-exported here).
 """
 
 from __future__ import annotations
 
-import math
 from collections import deque
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from tomd_datasets._annotations import AnnotationMatch, match_annotations
+from tomd_datasets._frame_samples import SampleBuffer, cmd_at, imu_at, lux_at
 from tomd_datasets.errors import ConfigError, DecodeError, FrameError, StreamError
 from tomd_datasets.sources.base import Source
 from tomd_datasets.sources.records import (
@@ -47,7 +50,6 @@ from tomd_datasets.sources.records import (
     Stream,
     Twist,
 )
-from tomd_datasets.timestamps import parse_timestamp
 
 __all__ = [
     "AnnotationMatch",
@@ -277,90 +279,31 @@ class FrameReport:
         }
 
 
-# -- interpolation helpers ------------------------------------------------------------------
-
-
-def _slerp(
-    q0: tuple[float, float, float, float], q1: tuple[float, float, float, float], a: float
-) -> tuple[float, float, float, float]:
-    """Spherical interpolation of unit quaternions (x, y, z, w), shortest path."""
-    v0 = np.asarray(q0, np.float64)
-    v1 = np.asarray(q1, np.float64)
-    n0, n1 = np.linalg.norm(v0), np.linalg.norm(v1)
-    if n0 == 0 or n1 == 0:
-        return q0 if a < 0.5 else q1
-    v0, v1 = v0 / n0, v1 / n1
-    dot = float(np.dot(v0, v1))
-    if dot < 0:
-        v1, dot = -v1, -dot
-    if dot > 0.9995:  # nearly parallel: lerp is exact to float precision and stable
-        v = v0 + a * (v1 - v0)
-    else:
-        th = math.acos(dot)
-        v = (math.sin((1 - a) * th) * v0 + math.sin(a * th) * v1) / math.sin(th)
-    v /= np.linalg.norm(v)
-    return (float(v[0]), float(v[1]), float(v[2]), float(v[3]))
-
-
-def _lerp3(
-    a: tuple[float, float, float], b: tuple[float, float, float], f: float
-) -> tuple[float, float, float]:
-    return (a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]), a[2] + f * (b[2] - a[2]))
-
-
-def _interp_imu(s0: ImuReading, s1: ImuReading, f: float) -> ImuReading:
-    return ImuReading(
-        _slerp(s0.orientation, s1.orientation, f),
-        _lerp3(s0.angular_velocity, s1.angular_velocity, f),
-        _lerp3(s0.linear_acceleration, s1.linear_acceleration, f),
-    )
-
-
 # -- assembly -------------------------------------------------------------------------------
 
+#: Per image stream: the reasons for a frame without it, and for one whose image is damaged.
+_IMAGE_REASONS = (
+    (Stream.LEFT, DropReason.NO_LEFT_IMAGE, DropReason.CORRUPT_LEFT_IMAGE),
+    (Stream.RIGHT, DropReason.NO_RIGHT_IMAGE, DropReason.CORRUPT_RIGHT_IMAGE),
+)
+#: Per other stream: the reason for a frame without it, where ``require`` names it.
+_OPTIONAL_REASONS = {
+    Stream.LUX: DropReason.NO_LUX,
+    Stream.GNSS: DropReason.NO_GNSS,
+    Stream.IMU: DropReason.NO_IMU,
+    Stream.CMD_VEL: DropReason.NO_CMD_VEL,
+}
 
-class _Buffer:
-    """Recent samples of one stream, in stamp order (inserted nearly sorted)."""
+#: An image matched to a frame, with its stamp.
+_Stamped = tuple[CameraImage, int]
 
-    def __init__(self) -> None:
-        self.items: deque[Sample] = deque()
 
-    def add(self, s: Sample) -> None:
-        items = self.items
-        if not items or items[-1].timestamp_ns <= s.timestamp_ns:
-            items.append(s)
-            return
-        # out of order by receive time: insert in place (rare, small distance)
-        i = len(items) - 1
-        while i >= 0 and items[i].timestamp_ns > s.timestamp_ns:
-            i -= 1
-        items.insert(i + 1, s)
+@dataclass(frozen=True)
+class _Drop:
+    """A cloud that does not become a frame: why, and the decode failure where one is."""
 
-    def prune(self, before_ns: int, keep_last: bool) -> None:
-        """Forget samples older than ``before_ns`` (keeping the newest of them if asked)."""
-        items = self.items
-        while len(items) > (1 if keep_last else 0) and items[0].timestamp_ns < before_ns:
-            if keep_last and len(items) > 1 and items[1].timestamp_ns > before_ns:
-                break
-            items.popleft()
-
-    def nearest(self, t: int, tol: int) -> list[Sample]:
-        """Samples within ``tol`` of t, nearest first (ties: the earlier first)."""
-        c = [s for s in self.items if abs(s.timestamp_ns - t) <= tol]
-        c.sort(key=lambda s: (abs(s.timestamp_ns - t), s.timestamp_ns))
-        return c
-
-    def around(self, t: int) -> tuple[Sample | None, Sample | None]:
-        """The last sample at or before t and the first after it."""
-        before: Sample | None = None
-        after: Sample | None = None
-        for s in self.items:
-            if s.timestamp_ns <= t:
-                before = s
-            else:
-                after = s
-                break
-        return before, after
+    reason: DropReason
+    detail: str | None = None
 
 
 def _tallied(sample: Sample, rep: FrameReport) -> Sample:
@@ -380,6 +323,21 @@ def _tallied(sample: Sample, rep: FrameReport) -> Sample:
 
     encoded = None if sample.encoded is None else counted(sample.encoded)
     return replace(sample, decode=counted(sample.decode), encoded=encoded)
+
+
+def _check_required(source: Source, tol: FrameTolerances) -> None:
+    """Raise StreamError when ``source`` lacks a stream of ``tol.require``."""
+    absent = [s for s in Stream if s in tol.require and s not in source.resolved]
+    if absent:
+        have = "; ".join(f"{t.topic} ({t.msgtype})" for t in source.topics)
+        raise StreamError(
+            f"{source.name}: frames need {' and '.join(str(s) for s in absent)}, which the "
+            f"source does not have; it contains: {have or 'nothing'}"
+        )
+
+
+def _in_window(t: int, start_ns: int | None, stop_ns: int | None) -> bool:
+    return (start_ns is None or t >= start_ns) and (stop_ns is None or t < stop_ns)
 
 
 def assemble_frames(
@@ -415,13 +373,7 @@ def assemble_frames(
         SourceError: the source fails while reading (damaged bag).
     """
     tol = (tolerances or FrameTolerances()).validated()
-    absent = [s for s in Stream if s in tol.require and s not in source.resolved]
-    if absent:
-        have = "; ".join(f"{t.topic} ({t.msgtype})" for t in source.topics)
-        raise StreamError(
-            f"{source.name}: frames need {' and '.join(str(s) for s in absent)}, which the "
-            f"source does not have; it contains: {have or 'nothing'}"
-        )
+    _check_required(source, tol)
     rep = report if report is not None else FrameReport(source.name)
     # a window's frames look back as far as the horizon (cmd_vel's age) but ahead
     # only as far as future_ns; lookahead covers stamps that trail record times.
@@ -430,133 +382,181 @@ def assemble_frames(
     read_start = None if start_ns is None else start_ns - tol.horizon_ns - tol.lookahead_ns
     read_stop = None if stop_ns is None else stop_ns + tol.future_ns + tol.lookahead_ns
     streams = [s for s in Stream if s in source.resolved]
-    buffers = {s: _Buffer() for s in streams}
-    pending: deque[Sample] = deque()
-    state = {"index": first_index, "last_t": None}
+    asm = _Assembler(sequence, tol, rep, streams, first_index, lazy_images)
     watermark = -(2**63)
-
-    def in_window(t: int) -> bool:
-        return (start_ns is None or t >= start_ns) and (stop_ns is None or t < stop_ns)
-
-    def flush(limit: int | None) -> Iterator[Frame]:
-        while pending and (limit is None or pending[0].timestamp_ns + tol.future_ns <= limit):
-            lidar = pending.popleft()
-            frame = _make_frame(lidar, sequence, state, buffers, tol, rep, lazy_images)
-            if frame is not None:
-                yield frame
-            oldest = pending[0].timestamp_ns if pending else lidar.timestamp_ns
-            prune(oldest)
-
-    def prune(oldest: int) -> None:
-        for s, buf in buffers.items():
-            buf.prune(oldest - tol.stream_ns(s), keep_last=s is Stream.CMD_VEL)
-
     for n, raw in enumerate(source.samples(streams, start_ns=read_start, stop_ns=read_stop)):
         sample = _tallied(raw, rep)
         t = sample.timestamp_ns
-        if in_window(t):
+        if _in_window(t, start_ns, stop_ns):
             # the margin around a window is read by its neighbours too: count each
             # message in the one window its stamp lies in, so shard reports add up
             rep.messages[sample.stream.value] = rep.messages.get(sample.stream.value, 0) + 1
         if sample.stream is Stream.LIDAR:
-            if in_window(t):
-                pending.append(sample)
+            if _in_window(t, start_ns, stop_ns):
+                asm.pending.append(sample)
         else:
-            buffers[sample.stream].add(sample)
+            asm.buffers[sample.stream].add(sample)
         watermark = max(watermark, t)
-        yield from flush(watermark - tol.lookahead_ns)
-        if not pending and n % 256 == 0:
+        yield from asm.flush(watermark - tol.lookahead_ns)
+        if not asm.pending and n % 256 == 0:
             # a stretch without LiDAR: keep only what a late cloud could still match
-            prune(watermark - tol.lookahead_ns)
-    yield from flush(None)
+            asm.prune(watermark - tol.lookahead_ns)
+    yield from asm.flush(None)
     if start_ns is None and stop_ns is None:
         rep.check()
 
 
-def _make_frame(
-    lidar: Sample,
-    sequence: str,
-    state: dict[str, Any],
-    buffers: dict[Stream, _Buffer],
+class _Assembler:
+    """The state of one :func:`assemble_frames` run: buffers, waiting clouds, the clock."""
+
+    def __init__(
+        self,
+        sequence: str,
+        tol: FrameTolerances,
+        rep: FrameReport,
+        streams: Iterable[Stream],
+        first_index: int,
+        lazy_images: bool,
+    ) -> None:
+        self.sequence, self.tol, self.rep, self.lazy_images = sequence, tol, rep, lazy_images
+        self.buffers = {s: SampleBuffer() for s in streams}
+        self.pending: deque[Sample] = deque()
+        self.index = first_index
+        self.last_t: int | None = None
+
+    def flush(self, limit: int | None) -> Iterator[Frame]:
+        """Frames of the waiting clouds that no sample read later can change (all: ``None``)."""
+        pending = self.pending
+        while pending and (limit is None or pending[0].timestamp_ns + self.tol.future_ns <= limit):
+            lidar = pending.popleft()
+            frame = self.frame(lidar)
+            if frame is not None:
+                yield frame
+            self.prune(pending[0].timestamp_ns if pending else lidar.timestamp_ns)
+
+    def prune(self, oldest: int) -> None:
+        """Forget the samples no frame at or after ``oldest`` can match."""
+        for s, buf in self.buffers.items():
+            buf.prune(oldest - self.tol.stream_ns(s), keep_last=s is Stream.CMD_VEL)
+
+    def frame(self, lidar: Sample) -> Frame | None:
+        """The frame of one cloud, or ``None`` with the drop counted in the report."""
+        index = self.index
+        self.index = index + 1
+        self.rep.read += 1
+        made = self._frame_or_drop(lidar, index)
+        if isinstance(made, _Drop):
+            self.rep.drop(made.reason, made.detail)
+            return None
+        if made.right_image is None:
+            self.rep.missing[Stream.RIGHT.value] = self.rep.missing.get(Stream.RIGHT.value, 0) + 1
+        self.rep.kept += 1
+        return made
+
+    def _frame_or_drop(self, lidar: Sample, index: int) -> Frame | _Drop:
+        t = lidar.timestamp_ns
+        last = self.last_t
+        if last is not None and t == last:
+            return _Drop(DropReason.DUPLICATE_TIMESTAMP)
+        if last is not None and t < last:
+            return _Drop(DropReason.TIMESTAMP_BACKWARDS)
+        self.last_t = t
+        try:
+            cloud = lidar.value()
+        except DecodeError as err:
+            return _Drop(DropReason.CORRUPT_CLOUD, str(err))
+        images = _pick_images(self.buffers, t, self.tol, self.rep, self.lazy_images)
+        if isinstance(images, _Drop):
+            return images
+        optional = _optional_streams(self.buffers, t, self.tol, self.rep)
+        if isinstance(optional, _Drop):
+            return optional
+        return _build_frame(self.sequence, index, t, cloud, images, optional)
+
+
+def _pick_image(
+    buf: SampleBuffer | None,
+    t: int,
     tol: FrameTolerances,
     rep: FrameReport,
-    lazy_images: bool = False,
-) -> Frame | None:
-    t = lidar.timestamp_ns
-    index = state["index"]
-    state["index"] = index + 1
-    rep.read += 1
-    last = state["last_t"]
-    if last is not None and t == last:
-        rep.drop(DropReason.DUPLICATE_TIMESTAMP)
-        return None
-    if last is not None and t < last:
-        rep.drop(DropReason.TIMESTAMP_BACKWARDS)
-        return None
-    state["last_t"] = t
+    lazy_images: bool,
+    stream: Stream,
+    reasons: tuple[DropReason, DropReason],
+) -> _Stamped | _Drop | None:
+    """The image of ``stream`` nearest t; ``None`` where it may be missing, else a drop."""
+    none_reason, bad_reason = reasons
+    cands = buf.nearest(t, tol.image_ns) if buf is not None else []
+    required = stream in tol.require
+    if not cands:
+        return _Drop(none_reason) if required else None
     try:
-        cloud = lidar.value()
+        img = cands[0].image()
+        if not lazy_images:
+            img.pixels  # noqa: B018 - decode now: a damaged image drops its frame here
+        return (img, cands[0].timestamp_ns)
     except DecodeError as err:
-        rep.drop(DropReason.CORRUPT_CLOUD, str(err))
+        if required:
+            return _Drop(bad_reason, str(err))
+        if len(rep.decode_errors) < 100:
+            rep.decode_errors.append(str(err))
         return None
 
-    images: dict[Stream, tuple[CameraImage, int] | None] = {}
-    for stream, none_reason, bad_reason in (
-        (Stream.LEFT, DropReason.NO_LEFT_IMAGE, DropReason.CORRUPT_LEFT_IMAGE),
-        (Stream.RIGHT, DropReason.NO_RIGHT_IMAGE, DropReason.CORRUPT_RIGHT_IMAGE),
-    ):
-        buf = buffers.get(stream)
-        cands = buf.nearest(t, tol.image_ns) if buf is not None else []
-        required = stream in tol.require
-        if not cands:
-            if required:
-                rep.drop(none_reason)
-                return None
-            images[stream] = None
-            continue
-        try:
-            img = cands[0].image()
-            if not lazy_images:
-                img.pixels  # noqa: B018 - decode now: a damaged image drops its frame here
-            images[stream] = (img, cands[0].timestamp_ns)
-        except DecodeError as err:
-            if required:
-                rep.drop(bad_reason, str(err))
-                return None
-            if len(rep.decode_errors) < 100:
-                rep.decode_errors.append(str(err))
-            images[stream] = None
 
+def _pick_images(
+    buffers: dict[Stream, SampleBuffer],
+    t: int,
+    tol: FrameTolerances,
+    rep: FrameReport,
+    lazy_images: bool,
+) -> dict[Stream, _Stamped | None] | _Drop:
+    """The left and right images of the frame at t, or the drop of the first that fails."""
+    images: dict[Stream, _Stamped | None] = {}
+    for stream, none_reason, bad_reason in _IMAGE_REASONS:
+        picked = _pick_image(
+            buffers.get(stream), t, tol, rep, lazy_images, stream, (none_reason, bad_reason)
+        )
+        if isinstance(picked, _Drop):
+            return picked
+        images[stream] = picked
+    return images
+
+
+def _optional_streams(
+    buffers: dict[Stream, SampleBuffer], t: int, tol: FrameTolerances, rep: FrameReport
+) -> dict[Stream, Any] | _Drop:
+    """Lux, GNSS (fix, stamp), IMU and cmd_vel at t; missing ones counted, or a drop."""
     optional: dict[Stream, Any] = {}
     try:
-        optional[Stream.LUX] = _lux(buffers.get(Stream.LUX), t, tol)
+        optional[Stream.LUX] = lux_at(
+            buffers.get(Stream.LUX), t, tol.lux_ns, tol.lux_mode == "interpolate"
+        )
         gnss = buffers.get(Stream.GNSS)
         g = gnss.nearest(t, tol.gnss_ns) if gnss is not None else []
         optional[Stream.GNSS] = (g[0].value(), g[0].timestamp_ns) if g else None
-        optional[Stream.IMU] = _imu(buffers.get(Stream.IMU), t, tol)
-        optional[Stream.CMD_VEL] = _cmd(buffers.get(Stream.CMD_VEL), t, tol)
+        optional[Stream.IMU] = imu_at(buffers.get(Stream.IMU), t, tol.imu_gap_ns)
+        optional[Stream.CMD_VEL] = cmd_at(buffers.get(Stream.CMD_VEL), t, tol.cmd_vel_max_age_ns)
     except DecodeError as err:
-        rep.drop(DropReason.CORRUPT_PAYLOAD, str(err))
-        return None
-    reasons = {
-        Stream.LUX: DropReason.NO_LUX,
-        Stream.GNSS: DropReason.NO_GNSS,
-        Stream.IMU: DropReason.NO_IMU,
-        Stream.CMD_VEL: DropReason.NO_CMD_VEL,
-    }
+        return _Drop(DropReason.CORRUPT_PAYLOAD, str(err))
     for stream, value in optional.items():
         if value is None:
             if stream in tol.require:
-                rep.drop(reasons[stream])
-                return None
+                return _Drop(_OPTIONAL_REASONS[stream])
             rep.missing[stream.value] = rep.missing.get(stream.value, 0) + 1
-    if images.get(Stream.RIGHT) is None:
-        rep.missing[Stream.RIGHT.value] = rep.missing.get(Stream.RIGHT.value, 0) + 1
+    return optional
+
+
+def _build_frame(
+    sequence: str,
+    index: int,
+    t: int,
+    cloud: PointCloud,
+    images: dict[Stream, _Stamped | None],
+    optional: dict[Stream, Any],
+) -> Frame:
     left = images[Stream.LEFT]
     assert left is not None
     right = images.get(Stream.RIGHT)
     gfix = optional[Stream.GNSS]
-    rep.kept += 1
     return Frame(
         sequence=sequence,
         index=index,
@@ -572,113 +572,3 @@ def _make_frame(
         imu=optional[Stream.IMU],
         cmd_vel=optional[Stream.CMD_VEL],
     )
-
-
-def _lux(buf: _Buffer | None, t: int, tol: FrameTolerances) -> float | None:
-    if buf is None:
-        return None
-    if tol.lux_mode == "interpolate":
-        b, a = buf.around(t)
-        if b is not None and b.timestamp_ns == t:
-            return float(b.value())
-        if (
-            b is not None
-            and a is not None
-            and t - b.timestamp_ns <= tol.lux_ns
-            and a.timestamp_ns - t <= tol.lux_ns
-        ):
-            f = (t - b.timestamp_ns) / (a.timestamp_ns - b.timestamp_ns)
-            v0, v1 = float(b.value()), float(a.value())
-            return v0 + f * (v1 - v0)
-    near = buf.nearest(t, tol.lux_ns)
-    return float(near[0].value()) if near else None
-
-
-def _imu(buf: _Buffer | None, t: int, tol: FrameTolerances) -> ImuReading | None:
-    if buf is None:
-        return None
-    b, a = buf.around(t)
-    if b is not None and b.timestamp_ns == t:
-        v: ImuReading = b.value()
-        return v
-    if b is None or a is None or a.timestamp_ns - b.timestamp_ns > tol.imu_gap_ns:
-        return None
-    f = (t - b.timestamp_ns) / (a.timestamp_ns - b.timestamp_ns)
-    return _interp_imu(b.value(), a.value(), f)
-
-
-def _cmd(buf: _Buffer | None, t: int, tol: FrameTolerances) -> Twist | None:
-    if buf is None:
-        return None
-    b, _ = buf.around(t)
-    if b is None or t - b.timestamp_ns > tol.cmd_vel_max_age_ns:
-        return None
-    v: Twist = b.value()
-    return v
-
-
-# -- annotations ----------------------------------------------------------------------------
-
-
-@dataclass
-class AnnotationMatch:
-    """Annotation files matched to frames.
-
-    Attributes:
-        by_frame: frame timestamp (LiDAR clock, ns) → annotation path.
-        unmatched: annotation files that match no frame.
-        unreadable: files whose name is not a timestamp or image name.
-    """
-
-    by_frame: dict[int, Path] = field(default_factory=dict)
-    unmatched: list[Path] = field(default_factory=list)
-    unreadable: list[Path] = field(default_factory=list)
-
-
-def match_annotations(
-    files: Iterable[Path],
-    frames: Sequence[tuple[int, int]],
-    *,
-    tolerance_ns: int = 1 * _MS,
-) -> AnnotationMatch:
-    """Match annotation files to frames by the timestamp in their names.
-
-    A file is named by timestamp (``<ns>.png``, or any form
-    :func:`~tomd_datasets.timestamps.parse_timestamp` reads) or like its
-    image (same stem). It matches the frame whose left-image or LiDAR stamp is
-    nearest, within ``tolerance_ns``.
-
-    Args:
-        files: annotation file paths.
-        frames: (LiDAR timestamp, left-image timestamp) per frame, in ns.
-    """
-    out = AnnotationMatch()
-    if not frames:
-        out.unmatched = sorted(files)
-        return out
-    keys = np.asarray([k for f in frames for k in f], np.int64)
-    owners = np.asarray([f[0] for f in frames for _ in (0, 1)], np.int64)
-    order = np.argsort(keys, kind="stable")
-    keys, owners = keys[order], owners[order]
-    for p in sorted(files):
-        try:
-            ts = parse_timestamp(p.stem)
-        except DecodeError:
-            out.unreadable.append(p)
-            continue
-        j = int(np.searchsorted(keys, ts))
-        best: int | None = None
-        for k in (j - 1, j):
-            if not (0 <= k < len(keys)) or abs(int(keys[k]) - ts) > tolerance_ns:
-                continue
-            if best is None or abs(int(keys[k]) - ts) < abs(int(keys[best]) - ts):
-                best = k
-        if best is None:
-            out.unmatched.append(p)
-            continue
-        owner = int(owners[best])
-        if owner in out.by_frame:
-            out.unmatched.append(p)  # a second file for the same frame
-            continue
-        out.by_frame[owner] = p
-    return out
