@@ -141,6 +141,8 @@ def _open_split(cfg: TrainConfig, keys: Sequence[str], dist: DistEnv) -> Any:
         size=cfg.size,
         modalities=modalities,
         cache_resized=copy,
+        # an eighth of int64's bytes through workers and pinned memory; widened on the device
+        mask_dtype="int8",
     )
     if sync and dist.is_main:
         barrier()
@@ -432,7 +434,7 @@ def _step(
     """
     lr = float(run.optimizer.param_groups[0]["lr"])
     batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
-    mask = batch.pop("mask")
+    mask = batch.pop("mask").long()  # cross_entropy's targets are int64
     # dropout draws depend on (seed, step, rank) only: a resumed run repeats them
     torch.manual_seed(_sample_seed(cfg.seed + 7 * dist.rank, run.step, 2**20))
     with _autocast(precision, device):
