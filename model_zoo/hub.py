@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import os
+from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypeVar
@@ -86,6 +87,7 @@ HubModelT = TypeVar("HubModelT", bound="HubModel")
 class HubModel(
     nn.Module,
     PyTorchModelHubMixin,
+    ABC,
     library_name="tomd-datasets",
     license="mit",
     pipeline_tag="image-segmentation",
@@ -112,14 +114,13 @@ class HubModel(
     #: depth clip and scale used by :meth:`preprocess`, metres.
     max_depth_m: float
 
+    @abstractmethod
     def get_config(self) -> dict[str, Any]:
         """The constructor arguments that rebuild this model (JSON-able)."""
-        # abstract (as nn.Module.forward is): every registered model overrides it
-        raise NotImplementedError(f"{type(self).__name__} does not define get_config")
 
+    @abstractmethod
     def forward_normalized(self, inputs: Mapping[str, Tensor]) -> Tensor:
         """Logits from already-normalised inputs (the output of :meth:`preprocess`)."""
-        raise NotImplementedError(f"{type(self).__name__} does not define forward_normalized")
 
     def preprocess(self, inputs: Mapping[str, Tensor]) -> dict[str, Tensor]:
         """Validate raw inputs and normalise them (see ``model_zoo._inputs``).
