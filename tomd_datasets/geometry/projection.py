@@ -27,17 +27,12 @@ Conventions chosen here (state them when you report numbers):
   operation order in every code path here, so the fast and the reference
   implementation agree bit for bit.
 
-Speed. :func:`project_to_depth` works through the cloud in chunks (small,
-cache-resident scratch buffers, reused, every operation writing into them):
-camera z and x and the column ``u`` for every point, then the row ``v``, the
-rounding and the exact bounds only for the points in front of the camera whose
-``u`` is within half a pixel of the image (about a quarter of a 360° scan).
-Duplicates are resolved without sorting: the float32 depth's bit pattern is
-monotone in the depth, so ``0x7F800000 − bits(z)`` is a positive key that a
-``np.maximum.at`` z-buffer on a zeroed int32 image keeps for the nearest point;
-the winners' bits are then written back in place, and the buffer, viewed as
-float32, is the map. ``_project_reference`` (all points, lexsort by pixel then
-depth) is the oracle and the benchmark baseline.
+Speed. :func:`project_to_depth` is one compiled pass over the cloud
+(:mod:`tomd_datasets.geometry._zbuffer`, numba): the same float64 operations
+in the same order, and a z-buffer on the float32 depth's bit pattern, which is
+monotone in the depth, so no sort is needed. ``_project_reference`` (all
+points with numpy, lexsort by pixel then depth) is the oracle and the
+benchmark baseline.
 """
 
 from __future__ import annotations
@@ -63,12 +58,6 @@ Rounding = Literal["half_away", "half_even"]
 
 #: The paper's ``− (1, 1)``: the published K has the top-left pixel centre at (1, 1).
 DEFAULT_OFFSET: tuple[int, int] = (int(PIXEL_ORIGIN), int(PIXEL_ORIGIN))
-
-# Largest finite float32 bit pattern + 1. For a positive finite float32 z, the
-# bit pattern read as int32 grows with z, so ``_INF_BITS − bits(z)`` is a
-# positive key that *shrinks* with z: a max-reduction on a zero-initialised
-# buffer then keeps the nearest point, and 0 stays "empty".
-_INF_BITS = np.int32(0x7F800000)
 
 Float64Array = npt.NDArray[np.float64]
 Float32Array = npt.NDArray[np.float32]
@@ -265,175 +254,27 @@ def project_to_depth(
     Raises:
         GeometryError: bad shapes, dtypes or arguments.
     """
+    # numba (compiled on first use, cached on disk) only where a map is made
+    from tomd_datasets.geometry._zbuffer import zbuffer
+
     ou, ov, width, height = _resolve(calib, offset, image_size, rounding)
-    pts = _checked_points(xyz)
-    frame = _Frame(calib, ou, ov, width, height, rounding)
-    scratch = _Scratch(min(_CHUNK, pts.shape[0]))
-    lins: list[IntArray] = []
-    keys: list[npt.NDArray[np.int32]] = []
-    # Chunks keep every temporary small and cache-resident; the scratch
-    # buffers are reused from chunk to chunk instead of being allocated afresh.
-    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        for s in range(0, pts.shape[0], _CHUNK):
-            found = _project_chunk(pts[s : s + _CHUNK], frame, scratch)
-            if found is not None:
-                lins.append(found[0])
-                keys.append(found[1])
-    # One int32 buffer serves as z-buffer and, reinterpreted, as the result.
+    pts = np.ascontiguousarray(_checked_points(xyz))
     buf = np.zeros(height * width, dtype=np.int32)
-    if not lins:
-        return buf.view(np.float32).reshape(height, width)
-    lin = np.concatenate(lins)
-    key = np.concatenate(keys)
-    # Unbuffered max-reduction: the result is independent of point order.
-    np.maximum.at(buf, lin, key)
-    # Every point of a pixel now reads the same winner, so this scatter writes
-    # one value per pixel whatever the order of duplicates.
-    buf[lin] = _INF_BITS - buf[lin]
+    if pts.shape[0]:
+        zbuffer(
+            pts,
+            np.ascontiguousarray(calib.R, dtype=np.float64),
+            np.ascontiguousarray(calib.t, dtype=np.float64),
+            np.ascontiguousarray(calib.K, dtype=np.float64),
+            ou,
+            ov,
+            width,
+            height,
+            rounding == "half_away",
+            buf,
+            np.empty(pts.shape[0], dtype=np.int64),
+        )
     return buf.view(np.float32).reshape(height, width)
-
-
-#: Points per chunk in :func:`project_to_depth` (its float64 temporaries: 128 kB each).
-_CHUNK = 16384
-
-
-class _Frame(NamedTuple):
-    """What :func:`_project_chunk` needs of the rig and the image."""
-
-    calib: Calibration
-    ou: int
-    ov: int
-    width: int
-    height: int
-    rounding: str
-
-
-class _Scratch:
-    """Reused per-chunk buffers: the chunk's coordinates as contiguous float64 columns,
-    camera z and x, the column ``u`` and a temporary, and two boolean masks."""
-
-    def __init__(self, n: int) -> None:
-        n = max(n, 1)
-        self.cols = np.empty((3, n))
-        self.work = np.empty((4, n))
-        self.masks = np.empty((2, n), dtype=bool)
-
-
-def _affine_into(
-    cols: Float64Array, r: Float64Array, t: float, out: Float64Array, tmp: Float64Array
-) -> None:
-    """``out = r[0] * x + r[1] * y + r[2] * z + t``: the operations and their order of
-    :func:`_camera_z` and :func:`_pixels`, so the float64 results are the same bits."""
-    x, y, z = cols
-    np.multiply(x, r[0], out=out)
-    np.multiply(y, r[1], out=tmp)
-    out += tmp
-    np.multiply(z, r[2], out=tmp)
-    out += tmp
-    out += t
-
-
-def _round_fast(a: Float64Array, rounding: str) -> Float64Array:
-    """:func:`_round`'s integers in fewer passes (``np.rint``, then the exact halves fixed).
-
-    ``a − rint(a)`` is exact (the two are within 0.5 of each other), so a tie is
-    found exactly, and ``a ± 0.5`` is an integer, exactly, for those. ``±0`` and
-    ``0`` may differ from :func:`_round`'s in sign only, which no pixel index sees.
-    """
-    r = np.rint(a)
-    if rounding == "half_even":
-        return r
-    d = np.subtract(a, r)
-    np.abs(d, out=d)
-    ties = np.flatnonzero(d == 0.5)
-    if ties.size:
-        at = a[ties]
-        r[ties] = at + np.copysign(0.5, at)
-    return r
-
-
-def _project_chunk(
-    p: npt.NDArray[np.floating], frame: _Frame, scratch: _Scratch
-) -> tuple[IntArray, npt.NDArray[np.int32]] | None:
-    """Linear pixel index and z-buffer key of the points of ``p`` that land in the image.
-
-    Arithmetic is float64 even for float32 ``p`` (the conversion is exact), with
-    the operations of :func:`project_points` in their order, so the results
-    match it bit for bit. Work on every point: camera z and x, and the column
-    ``u``; a point behind the camera or whose ``u`` is more than half a pixel
-    outside the image cannot land in it whatever the rounding, so the row
-    ``v``, the rounding and the exact bounds are computed for the others only.
-    """
-    calib, ou, width = frame.calib, frame.ou, frame.width
-    R, t, K = calib.R, calib.t, calib.K
-    m = p.shape[0]
-    cols = scratch.cols[:, :m]
-    np.copyto(cols, p.T)
-    zc, xc, u, tmp = scratch.work[:, :m]
-    _affine_into(cols, R[2], t[2], zc, tmp)
-    _affine_into(cols, R[0], t[0], xc, tmp)
-    if K[0, 1] != 0:
-        # a skewed K: u needs y' too (an unskewed K's 0 · y' adds ±0 or, for a
-        # non-finite y', a NaN that the bounds on v reject anyway)
-        _affine_into(cols, R[1], t[1], tmp, u)
-        tmp *= K[0, 1]
-        np.multiply(xc, K[0, 0], out=u)
-        u += tmp
-    else:
-        np.multiply(xc, K[0, 0], out=u)
-    np.multiply(zc, K[0, 2], out=tmp)
-    u += tmp
-    u /= zc
-    near, cut = scratch.masks[:, :m]
-    np.greater(zc, 0, out=near)  # False for NaN
-    np.greater(u, ou - 1, out=cut)
-    near &= cut
-    np.less(u, width + ou, out=cut)
-    near &= cut
-    cand = np.flatnonzero(near)
-    if cand.size == 0:
-        return None
-    return _finish_chunk(p, cols[:, cand], zc[cand], u[cand], cand, frame)
-
-
-def _finish_chunk(
-    p: npt.NDArray[np.floating],
-    cols: Float64Array,
-    zq: Float64Array,
-    uq: Float64Array,
-    cand: IntArray,
-    frame: _Frame,
-) -> tuple[IntArray, npt.NDArray[np.int32]] | None:
-    """:func:`_project_chunk` for its candidates ``cand`` (coordinates ``cols``, camera z
-    ``zq``, column ``uq``): the row, the rounding, the exact bounds, the keys."""
-    calib, ou, ov, width, height = frame.calib, frame.ou, frame.ov, frame.width, frame.height
-    R, t, K = calib.R, calib.t, calib.K
-    yc = np.empty_like(zq)
-    tmp = np.empty_like(zq)
-    _affine_into(cols, R[1], t[1], yc, tmp)
-    v = np.multiply(yc, K[1, 1], out=yc)
-    np.multiply(zq, K[1, 2], out=tmp)
-    v += tmp
-    v /= zq
-    ur = _round_fast(uq, frame.rounding)
-    vr = _round_fast(v, frame.rounding)
-    ur -= ou
-    vr -= ov
-    # Bounds tested on the float values (before any cast) so that huge or
-    # NaN coordinates cannot overflow an integer conversion.
-    keep = (ur >= 0) & (ur < width) & (vr >= 0) & (vr < height) & (zq < np.inf)
-    # An all-zero ("no return") point has z' == t_z exactly; test only those.
-    suspects = np.flatnonzero(zq == t[2])
-    if suspects.size:
-        keep[suspects[~np.any(p[cand[suspects]] != 0, axis=1)]] = False
-    sel = np.flatnonzero(keep)
-    if sel.size == 0:
-        return None
-    vr *= width
-    vr += ur  # an integer below 2**31: exact in float64
-    lin = vr[sel].astype(np.int64)
-    key = _INF_BITS - zq[sel].astype(np.float32).view(np.int32)
-    return lin, key
 
 
 def _project_reference(

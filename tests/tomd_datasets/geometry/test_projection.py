@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
+import platform
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tomd_datasets.errors import GeometryError
+from tomd_datasets.geometry._zbuffer import round_half, zbuffer
 from tomd_datasets.geometry.projection import (
     _project_reference,
     _round,
-    _round_fast,
     project_points,
     project_to_depth,
 )
@@ -286,7 +288,24 @@ def test_fast_rounding_gives_the_reference_integers(rounding):
     a = np.concatenate(
         [edges, rng.uniform(-3000, 3000, 5000), np.round(rng.normal(0, 9, 999) * 2) / 2]
     )
-    np.testing.assert_array_equal(_round_fast(a.copy(), rounding), _round(a.copy(), rounding))
+    fast = np.array([round_half(x, rounding == "half_away") for x in a])
+    np.testing.assert_array_equal(fast, _round(a.copy(), rounding))
+
+
+def test_the_kernel_has_no_fused_multiply_add():
+    """An FMA rounds once where the reference rounds twice: the maps would differ."""
+    project_to_depth(scan(4, 64).astype(np.float32), default_calibration())
+    project_to_depth(scan(4, 64).astype(np.float64), default_calibration())
+    assert len(zbuffer.signatures) >= 2
+    arm = platform.machine().lower() in ("aarch64", "arm64")
+    divide, fused = ("fdiv", ("fmadd", "fmsub", "fnmadd", "fnmsub")) if arm else ("divsd", FMA_X86)
+    for sig in zbuffer.signatures:
+        asm = zbuffer.inspect_asm(sig).lower()
+        assert divide in asm  # the kernel's own machine code
+        assert not [op for op in fused if op in asm]
+
+
+FMA_X86 = ("vfmadd", "vfmsub", "vfnmadd", "vfnmsub")
 
 
 @settings(max_examples=40, deadline=None)
