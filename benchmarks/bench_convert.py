@@ -1,7 +1,7 @@
 """``tomd convert`` before and after the plan → shards → publish redesign, one run.
 
 On a full-size ``tomd synth`` set (1920x1080 images, 128x2048 LiDAR; write one
-with ``tomd synth OUT --sequences 3 --seconds 1 --size 1920x1080 --lidar
+with ``tomd synth OUT --sequences 3 --duration 1 --image-size 1920x1080 --lidar
 128x2048``), converts, each in a fresh subprocess:
 
 - *before*: the code of ``--before`` (default ``b0036f2``, main before the

@@ -21,12 +21,11 @@ from tomd_datasets._view_records import (
     ViewFrame,
 )
 from tomd_datasets.dataset import schema
+from tomd_datasets.dataset._info import DatasetInfo
 from tomd_datasets.dataset.loading import (
-    check_format_version,
     decode_depth,
     decode_mask_png,
     depth_to_png_units,
-    read_info,
 )
 from tomd_datasets.dataset.plan import find_annotations, find_calibration, fit_calibration
 from tomd_datasets.errors import ConfigError, DatasetError, DecodeError
@@ -184,14 +183,11 @@ def _vec3(d: dict[str, Any] | None) -> tuple[float, float, float] | None:
 
 
 def dataset_frames(
-    root: Path, info: dict[str, Any], sequence: str, every: int
+    root: Path, info: DatasetInfo, sequence: str, every: int
 ) -> Iterator[tuple[ViewFrame, Calibration]]:
     """A converted sequence's rows in time order (windows in order, their files merged)."""
-    files = info.get("files") or {}
     mine = sorted(
-        (int(meta.get("window", 0)), rel)
-        for rel, meta in files.items()
-        if meta.get("sequence") == sequence
+        (meta.window, rel) for rel, meta in info.files.items() if meta.sequence == sequence
     )
     windows: dict[int, list[str]] = {}
     for w, rel in mine:
@@ -243,12 +239,10 @@ def _depth_units(value: Any, where: str) -> npt.NDArray[np.uint16]:
     return depth_to_png_units(decode_depth(value, where))
 
 
-def open_repository(cfg: ViewConfig) -> tuple[Path, dict[str, Any], str]:
+def open_repository(cfg: ViewConfig) -> tuple[Path, DatasetInfo, str]:
     """(local folder, its info, the sequence); a Hub repository's sequence is downloaded."""
-    info = read_info(cfg.source, revision=cfg.revision)
-    check_format_version(info, str(cfg.source))
-    names = [str(s["sequence"]) for s in info.get("sources", [])]
-    sequence = pick_sequence(names, cfg.sequence, str(cfg.source))
+    info = DatasetInfo.read(cfg.source, revision=cfg.revision)
+    sequence = pick_sequence(info.sequences, cfg.sequence, str(cfg.source))
     if Path(cfg.source).is_dir():
         return Path(cfg.source), info, sequence
     local = snapshot_download(
