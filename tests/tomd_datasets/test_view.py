@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import urllib.parse
@@ -303,6 +304,17 @@ def test_cli_view_errors_are_one_line(world, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1
     assert "--predictions" in err[0]
+    # a repository of a format this release does not read: named, one line, nothing shown
+    newer = tmp_path / "newer"
+    shutil.copytree(world["repo"], newer)
+    info = json.loads((newer / "tomd_info.json").read_text())
+    info["format_version"] = "99.0"
+    (newer / "tomd_info.json").write_text(json.dumps(info))
+    assert main(["view", str(newer), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert "99.0" in err[0]
+    assert str(newer) in err[0]
 
 
 @pytest.mark.slow
