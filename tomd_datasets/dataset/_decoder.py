@@ -11,6 +11,7 @@ import numpy as np
 import numpy.typing as npt
 
 from tomd_datasets.dataset import schema
+from tomd_datasets.dataset._buffers import BatchBuffers, Shapes
 from tomd_datasets.dataset._decode import (
     _depth_u16,
     _mask_raw,
@@ -20,11 +21,14 @@ from tomd_datasets.dataset._decode import (
 )
 from tomd_datasets.dataset._depth import depth_to_png_units
 from tomd_datasets.errors import ConfigError, DatasetError
-from tomd_datasets.geometry.chroma import rg_chromaticity_into
+from tomd_datasets.geometry.chroma import rg_planes_into
 from tomd_datasets.inputs import MODALITIES
 from tomd_datasets.rig import Calibration, parse_calibration, scale_intrinsics
 
 __all__ = ["IGNORE_INDEX", "MASK_DTYPES", "Decoder", "collate", "fill_inputs", "model_tensors"]
+
+#: The key of a batch's scratch array in its set of output arrays (not handed out).
+_SCRATCH = "_scratch"
 
 #: Mask value of unlabelled pixels / frames (PyTorch's cross-entropy default).
 IGNORE_INDEX = -100
@@ -74,6 +78,7 @@ class Decoder:
         self.modalities = tuple(modalities)
         self.mask_dtype = mask_dtype
         self._intrinsics: dict[tuple[str, int, int], npt.NDArray[np.float32]] = {}
+        self._buffers = BatchBuffers()
 
     @property
     def columns(self) -> tuple[str, ...]:
@@ -89,10 +94,10 @@ class Decoder:
         cols += [schema.MASK, schema.LUX, schema.ILLUMINATION, schema.SEQUENCE]
         return (*cols, schema.FRAME_INDEX, schema.TIMESTAMP)
 
-    def _shapes(self, w: int, h: int) -> dict[str, tuple[tuple[int, ...], type[np.generic]]]:
+    def _shapes(self, w: int, h: int) -> Shapes:
         """Shape and dtype of each image-like output (and K) for ``w × h`` tensors."""
         want = set(self.modalities)
-        shapes: dict[str, tuple[tuple[int, ...], type[np.generic]]] = {}
+        shapes: Shapes = {}
         if "rgb" in want:
             shapes["rgb"] = ((3, h, w), np.uint8)
         for key, channels in (
@@ -135,9 +140,10 @@ class Decoder:
         rgb: npt.NDArray[np.uint8],
         stored: tuple[int, int],
         dest: dict[str, npt.NDArray[Any]],
+        scratch: npt.NDArray[np.float32] | None,
     ) -> None:
         """Decode one row into ``dest``'s arrays (shaped by :meth:`_shapes`); ``rgb`` is its
-        left image at the output size already."""
+        left image at the output size already (``scratch``: see :func:`fill_inputs`)."""
         key = f"{row.get(schema.SEQUENCE)}/{row.get(schema.TIMESTAMP)}"
         w0, h0 = stored
         h, w = rgb.shape[:2]
@@ -156,7 +162,7 @@ class Decoder:
         K = None
         if "intrinsics" in dest:
             K = self._k(str(row[schema.CALIBRATION]), (w, h), key)
-        fill_inputs(rgb, raws["s"], raws["d"], K, dest)
+        fill_inputs(rgb, raws["s"], raws["d"], K, dest, scratch=scratch)
         mask = _mask_raw(row.get(schema.MASK), f"{key} mask")
         if mask is None:
             dest["mask"].fill(IGNORE_INDEX)
@@ -186,11 +192,14 @@ class Decoder:
             one = [self({k: [v] for k, v in r.items()}) for r in rows]
             return {k: [o[k][0] for o in one] for k in one[0]}
         h, w = sizes.pop()
-        # numpy allocates (transparent huge pages for large arrays: far fewer page
-        # faults than torch's CPU allocator); torch wraps the arrays without a copy
-        dest = {k: np.empty((n, *shape), dt) for k, (shape, dt) in self._shapes(w, h).items()}
+        # the arrays of an earlier batch once it is released (every element is written)
+        shapes = {k: ((n, *shape), dt) for k, (shape, dt) in self._shapes(w, h).items()}
+        if {"rgd_s", "rgd_d"} & set(self.modalities):
+            shapes[_SCRATCH] = ((h, w), np.float32)  # R + G + B of each frame in turn
+        dest = self._buffers.take(shapes)
+        scratch = dest.pop(_SCRATCH, None)
         for i, (row, (rgb, stored)) in enumerate(zip(rows, lefts, strict=True)):
-            self._fill(row, rgb, stored, {k: v[i] for k, v in dest.items()})
+            self._fill(row, rgb, stored, {k: v[i] for k, v in dest.items()}, scratch)
         out: dict[str, Any] = {k: torch.from_numpy(v) for k, v in dest.items()}
         lux = [r.get(schema.LUX) for r in rows]
         illum = [r.get(schema.ILLUMINATION) for r in rows]
@@ -229,6 +238,8 @@ def fill_inputs(
     dense_u16: npt.NDArray[np.uint16] | None,
     K: npt.NDArray[np.float32] | None,
     dest: dict[str, npt.NDArray[Any]],
+    *,
+    scratch: npt.NDArray[np.float32] | None = None,
 ) -> None:
     """Write a frame's model inputs into ``dest`` (arrays shaped as :class:`Decoder` makes them).
 
@@ -237,6 +248,8 @@ def fill_inputs(
     ``rgb`` is at the output size already; the depths are the stored uint16
     values at the stored size (resized here, nearest, on the integers); ``K``
     is for the output size. Keys of ``dest`` other than the inputs are left alone.
+    ``scratch``, an ``(H, W)`` float32 array at the output size, holds the rgD
+    stacks' ``R + G + B`` (overwritten) instead of fresh memory.
     """
     h, w = rgb.shape[:2]
     if "rgb" in dest:
@@ -251,13 +264,17 @@ def fill_inputs(
             raise DatasetError(f"{full} is needed for {sorted(dest)} but was not given")
         # nearest on the stored integers, then metres: the same values, fewer pixels
         small = resize_nearest(raw, (w, h))
-        for target in (dest.get(full), dest.get(stack)):
-            if target is not None:
-                # 1/256 is a power of two: exactly raw / 256, as depth_from_png_units
-                np.multiply(small, np.float32(1.0 / schema.DEPTH_SCALE), out=target[-1])
+        planes = [t[-1] for t in (dest.get(full), dest.get(stack)) if t is not None]
+        # 1/256 is a power of two: exactly raw / 256, as depth_from_png_units
+        np.multiply(small, np.float32(1.0 / schema.DEPTH_SCALE), out=planes[0])
+        for plane in planes[1:]:
+            np.copyto(plane, planes[0])  # a copy: faster than converting again
         if stack in dest:
             if chroma is None:
-                rg_chromaticity_into(rgb, dest[stack])
+                # the rgb tensor's planes when it is made, else the image split once here
+                colour = dest["rgb"] if "rgb" in dest else cv2.split(rgb)
+                red, green, blue = (np.asarray(p, np.uint8) for p in colour)
+                rg_planes_into(red, green, blue, dest[stack], total=scratch)
                 chroma = dest[stack][:2]
             else:
                 dest[stack][:2] = chroma

@@ -21,7 +21,7 @@ import numpy.typing as npt
 
 from tomd_datasets.errors import GeometryError
 
-__all__ = ["rg_chromaticity", "rg_chromaticity_into", "rgd_stack"]
+__all__ = ["rg_chromaticity", "rg_chromaticity_into", "rg_planes_into", "rgd_stack"]
 
 Float32Array = npt.NDArray[np.float32]
 
@@ -104,14 +104,36 @@ def rg_chromaticity_into(rgb: npt.NDArray[np.uint8], out: Float32Array) -> None:
             f"out must be float32 (C>=2, {rgb.shape[0]}, {rgb.shape[1]}), "
             f"got {out.dtype} {out.shape}"
         )
-    red, green, blue = cv2.split(rgb)
+    red, green, blue = (np.asarray(p, np.uint8) for p in cv2.split(rgb))
+    rg_planes_into(red, green, blue, out)
+
+
+def rg_planes_into(
+    red: npt.NDArray[np.uint8],
+    green: npt.NDArray[np.uint8],
+    blue: npt.NDArray[np.uint8],
+    out: Float32Array,
+    *,
+    total: Float32Array | None = None,
+) -> None:
+    """:func:`rg_chromaticity_into` from an image's colour planes (each ``(H, W)`` uint8).
+
+    For a loader that has the planes already (the channel-first ``rgb``
+    tensor): the same values, without splitting the image again. The planes
+    must be C-contiguous; :func:`rg_chromaticity_into` checks ``out``, this does not.
+    ``total``: a C-contiguous ``(H, W)`` float32 array to hold ``R + G + B``
+    (overwritten), instead of fresh memory each time.
+    """
     # OpenCV's float32 add and divide are IEEE operations on the exact integer
     # operands (all 2^24 colours checked against rg_chromaticity), ~3.7x
     # faster on one core than numpy's, which converts each plane first.
-    total = cv2.add(red, green, dtype=cv2.CV_32F)
+    if total is None:
+        total = np.empty(red.shape, np.float32)
+    cv2.add(red, green, dst=total, dtype=cv2.CV_32F)
     cv2.add(total, blue, dst=total, dtype=cv2.CV_32F)
     # where R + G + B = 0 every channel is 0: dividing by 1 there gives r = g = 0
-    np.maximum(total, np.float32(1.0), out=total)
+    # (OpenCV's max against a scalar: a fifth of the time of numpy's)
+    cv2.max(total, 1.0, dst=total)
     for plane, channel in ((out[0], red), (out[1], green)):
         if plane.flags.c_contiguous:
             cv2.divide(channel, total, dst=plane, dtype=cv2.CV_32F)

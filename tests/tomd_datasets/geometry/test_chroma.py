@@ -135,3 +135,24 @@ def test_rg_chromaticity_into_writes_strided_planes():
     assert np.array_equal(out[0], want[:, :, 0])
     assert np.array_equal(out[1], want[:, :, 1])
     assert (wide[:, :, 1::2] == -1.0).all()
+
+
+def test_rg_planes_into_equals_rg_chromaticity_with_a_reused_total():
+    from tomd_datasets.geometry.chroma import rg_planes_into
+
+    # every (R, R+G+B) pair, as above, from planes; the sum in a dirty reused array
+    red = np.repeat(np.arange(256, dtype=np.int64)[:, None], 511, axis=1)
+    rest = np.repeat(np.arange(511, dtype=np.int64)[None, :], 256, axis=0)
+    green = np.minimum(rest, 255)
+    img = np.stack([red, green, rest - green], axis=2).astype(np.uint8)
+    planes = [np.ascontiguousarray(img[:, :, c]) for c in range(3)]
+    want = rg_chromaticity(img)
+    total = np.full((256, 511), np.nan, np.float32)
+    for _ in range(2):
+        out = np.full((3, 256, 511), -1.0, np.float32)
+        rg_planes_into(*planes, out, total=total)
+        assert np.array_equal(out[0], want[:, :, 0])
+        assert np.array_equal(out[1], want[:, :, 1])
+        assert (out[2] == -1.0).all()
+    assert total[0, 0] == 1.0  # black: the sum clamped to 1 in the given array
+    assert total[5, 7] == 12.0
