@@ -48,6 +48,9 @@ class Decoder:
     decoded straight into one array per key, ``(B, ...)``: the rows a
     ``Dataset.__getitems__`` hands a DataLoader are then consecutive views of
     it, and :func:`collate` returns the batch without copying it again.
+    Those arrays are an earlier batch's once nothing holds that batch any more
+    (:class:`~tomd_datasets.dataset._buffers.BatchBuffers`: no fresh memory to
+    fault in per batch; the arrays of up to two batches stay with the decoder).
 
     Args:
         size: ``(width, height)`` of the output tensors; ``None`` keeps the stored size.
