@@ -257,7 +257,6 @@ def fill_inputs(
     h, w = rgb.shape[:2]
     if "rgb" in dest:
         _channels_first_into(rgb, dest["rgb"])
-    chroma: npt.NDArray[np.float32] | None = None
     for name, raw in (("s", sparse_u16), ("d", dense_u16)):
         full = "sparse_depth" if name == "s" else "dense_depth"
         stack = f"rgd_{name}"
@@ -272,15 +271,12 @@ def fill_inputs(
         np.multiply(small, np.float32(1.0 / schema.DEPTH_SCALE), out=planes[0])
         for plane in planes[1:]:
             np.copyto(plane, planes[0])  # a copy: faster than converting again
-        if stack in dest:
-            if chroma is None:
-                # the rgb tensor's planes when it is made, else the image split once here
-                colour = dest["rgb"] if "rgb" in dest else cv2.split(rgb)
-                red, green, blue = (np.asarray(p, np.uint8) for p in colour)
-                rg_planes_into(red, green, blue, dest[stack], total=scratch)
-                chroma = dest[stack][:2]
-            else:
-                dest[stack][:2] = chroma
+    stacks = [dest[k] for k in ("rgd_s", "rgd_d") if k in dest]
+    if stacks:
+        # the rgb tensor's planes when it is made, else the image split once here
+        colour = dest["rgb"] if "rgb" in dest else cv2.split(rgb)
+        red, green, blue = (np.asarray(p, np.uint8) for p in colour)
+        rg_planes_into(red, green, blue, stacks, total=scratch)
     if "intrinsics" in dest:
         if K is None:
             raise DatasetError("intrinsics are needed but no calibration was given")

@@ -13,6 +13,7 @@ BGR; convert them first (``img[..., ::-1]``) or pass ``order="bgr"``.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Literal
 
 import cv2
@@ -105,24 +106,27 @@ def rg_chromaticity_into(rgb: npt.NDArray[np.uint8], out: Float32Array) -> None:
             f"got {out.dtype} {out.shape}"
         )
     red, green, blue = (np.asarray(p, np.uint8) for p in cv2.split(rgb))
-    rg_planes_into(red, green, blue, out)
+    rg_planes_into(red, green, blue, [out])
 
 
 def rg_planes_into(
     red: npt.NDArray[np.uint8],
     green: npt.NDArray[np.uint8],
     blue: npt.NDArray[np.uint8],
-    out: Float32Array,
+    outs: Sequence[Float32Array],
     *,
     total: Float32Array | None = None,
 ) -> None:
-    """:func:`rg_chromaticity_into` from an image's colour planes (each ``(H, W)`` uint8).
+    """:func:`rg_chromaticity_into` from an image's colour planes (each ``(H, W)`` uint8),
+    into planes 0 and 1 of each array of ``outs``.
 
     For a loader that has the planes already (the channel-first ``rgb``
-    tensor): the same values, without splitting the image again. The planes
-    must be C-contiguous; :func:`rg_chromaticity_into` checks ``out``, this does not.
-    ``total``: a C-contiguous ``(H, W)`` float32 array to hold ``R + G + B``
-    (overwritten), instead of fresh memory each time.
+    tensor): the same values, without splitting the image again; several
+    outputs (both rgD stacks) are each divided into, faster than copying
+    the planes over. The planes must be C-contiguous;
+    :func:`rg_chromaticity_into` checks ``out``, this does not. ``total``: a
+    C-contiguous ``(H, W)`` float32 array to hold ``R + G + B`` (overwritten),
+    instead of fresh memory each time.
     """
     # OpenCV's float32 add and divide are IEEE operations on the exact integer
     # operands (all 2^24 colours checked against rg_chromaticity), ~3.7x
@@ -134,7 +138,7 @@ def rg_planes_into(
     # where R + G + B = 0 every channel is 0: dividing by 1 there gives r = g = 0
     # (OpenCV's max against a scalar: a fifth of the time of numpy's)
     cv2.max(total, 1.0, dst=total)
-    for plane, channel in ((out[0], red), (out[1], green)):
+    for plane, channel in ((o[c], p) for o in outs for c, p in ((0, red), (1, green))):
         if plane.flags.c_contiguous:
             cv2.divide(channel, total, dst=plane, dtype=cv2.CV_32F)
         else:  # OpenCV would write a new array, not into a strided view

@@ -310,3 +310,20 @@ def test_int8_mask_holds_the_int64_values(converted, size):
     assert set(a[0].unique().tolist()) == {0, 1}
     ds = load(converted, "annotated", split="validation", mask_dtype="int8", modalities=("rgb",))
     assert ds[0]["mask"].dtype == torch.int8
+
+
+@pytest.mark.parametrize("mods", [("rgd_d",), ("rgd_s", "dense_depth"), ("rgb", "rgd_s")])
+def test_subsets_of_modalities_give_the_full_decoders_values(converted, mods):
+    # without the rgb tensor the chromaticity comes from the image split anew
+    batch = _raw_split(converted, "validation")[:3]
+    every = Decoder((32, 18))(batch)
+    some = Decoder((32, 18), mods)(batch)
+    assert set(some) - {"illumination", "lux", "sequence", "frame_index", "timestamp_ns"} == {
+        *mods,
+        "mask",
+    }
+    for key in (*mods, "mask"):
+        assert torch.equal(some[key], every[key]), key
+    stack = next(m for m in mods if m.startswith("rgd"))
+    assert float(some[stack][:, 2].max()) > 0.5  # depth in metres after the chromaticity
+    assert float(some[stack][:, :2].max()) <= 1.0

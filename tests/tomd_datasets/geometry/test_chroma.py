@@ -149,10 +149,11 @@ def test_rg_planes_into_equals_rg_chromaticity_with_a_reused_total():
     want = rg_chromaticity(img)
     total = np.full((256, 511), np.nan, np.float32)
     for _ in range(2):
-        out = np.full((3, 256, 511), -1.0, np.float32)
-        rg_planes_into(*planes, out, total=total)
-        assert np.array_equal(out[0], want[:, :, 0])
-        assert np.array_equal(out[1], want[:, :, 1])
-        assert (out[2] == -1.0).all()
+        outs = [np.full((3, 256, 511), -1.0, np.float32) for _ in range(2)]
+        rg_planes_into(*planes, outs, total=total)
+        for out in outs:  # each output gets the planes
+            assert np.array_equal(out[0], want[:, :, 0])
+            assert np.array_equal(out[1], want[:, :, 1])
+            assert (out[2] == -1.0).all()
     assert total[0, 0] == 1.0  # black: the sum clamped to 1 in the given array
     assert total[5, 7] == 12.0
