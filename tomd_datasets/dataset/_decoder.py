@@ -235,6 +235,23 @@ def _channels_first_into(img: npt.NDArray[np.uint8], out: npt.NDArray[np.uint8])
         np.copyto(out, img.transpose(2, 0, 1))
 
 
+def _metres_into(raw: npt.NDArray[np.uint16], out: npt.NDArray[np.float32]) -> None:
+    """``out = raw / 256``: stored depth units to float32 metres, as depth_from_png_units.
+
+    1/256 is a power of two, so ``raw × 1/256`` is exact in float32 (16-bit
+    integers, a 24-bit significand), and so is OpenCV's weighted sum
+    ``raw × 1/256 + raw × 0 + 0``, which converts in one SIMD pass, a third
+    faster than numpy's mixed-type multiply. Into strided views (which OpenCV
+    would not write into) numpy's.
+    """
+    scale = 1.0 / schema.DEPTH_SCALE
+    if out.flags.c_contiguous and out.shape == raw.shape:
+        got = cv2.addWeighted(raw, scale, raw, 0.0, 0.0, dst=out, dtype=cv2.CV_32F)
+        if np.shares_memory(got, out):
+            return
+    np.multiply(raw, np.float32(scale), out=out)
+
+
 def fill_inputs(
     rgb: npt.NDArray[np.uint8],
     sparse_u16: npt.NDArray[np.uint16] | None,
@@ -267,8 +284,7 @@ def fill_inputs(
         # nearest on the stored integers, then metres: the same values, fewer pixels
         small = resize_nearest(raw, (w, h))
         planes = [t[-1] for t in (dest.get(full), dest.get(stack)) if t is not None]
-        # 1/256 is a power of two: exactly raw / 256, as depth_from_png_units
-        np.multiply(small, np.float32(1.0 / schema.DEPTH_SCALE), out=planes[0])
+        _metres_into(small, planes[0])
         for plane in planes[1:]:
             np.copyto(plane, planes[0])  # a copy: faster than converting again
     stacks = [dest[k] for k in ("rgd_s", "rgd_d") if k in dest]

@@ -327,3 +327,20 @@ def test_subsets_of_modalities_give_the_full_decoders_values(converted, mods):
     stack = next(m for m in mods if m.startswith("rgd"))
     assert float(some[stack][:, 2].max()) > 0.5  # depth in metres after the chromaticity
     assert float(some[stack][:, :2].max()) <= 1.0
+
+
+def test_depth_planes_are_the_stored_units_over_256_for_every_value():
+    from tomd_datasets.dataset._decoder import _metres_into
+    from tomd_datasets.dataset.loading import depth_from_png_units
+
+    raw = np.arange(65536, dtype=np.uint16).reshape(256, 256)
+    want = (raw.astype(np.float64) / 256.0).astype(np.float32)
+    assert np.array_equal(depth_from_png_units(raw), want)
+    out = np.full((256, 256), np.nan, np.float32)
+    _metres_into(raw, out)
+    assert np.array_equal(out, want)  # bit for bit: 65535 -> 255.99609375
+    assert out[255, 255] == np.float32(255.99609375)
+    wide = np.full((256, 512), -1.0, np.float32)
+    _metres_into(raw, wide[:, ::2])  # a strided view: written in place all the same
+    assert np.array_equal(wide[:, ::2], want)
+    assert (wide[:, 1::2] == -1.0).all()
