@@ -310,3 +310,37 @@ def test_int8_mask_holds_the_int64_values(converted, size):
     assert set(a[0].unique().tolist()) == {0, 1}
     ds = load(converted, "annotated", split="validation", mask_dtype="int8", modalities=("rgb",))
     assert ds[0]["mask"].dtype == torch.int8
+
+
+@pytest.mark.parametrize("mods", [("rgd_d",), ("rgd_s", "dense_depth"), ("rgb", "rgd_s")])
+def test_subsets_of_modalities_give_the_full_decoders_values(converted, mods):
+    # without the rgb tensor the chromaticity comes from the image split anew
+    batch = _raw_split(converted, "validation")[:3]
+    every = Decoder((32, 18))(batch)
+    some = Decoder((32, 18), mods)(batch)
+    assert set(some) - {"illumination", "lux", "sequence", "frame_index", "timestamp_ns"} == {
+        *mods,
+        "mask",
+    }
+    for key in (*mods, "mask"):
+        assert torch.equal(some[key], every[key]), key
+    stack = next(m for m in mods if m.startswith("rgd"))
+    assert float(some[stack][:, 2].max()) > 0.5  # depth in metres after the chromaticity
+    assert float(some[stack][:, :2].max()) <= 1.0
+
+
+def test_depth_planes_are_the_stored_units_over_256_for_every_value():
+    from tomd_datasets.dataset._decoder import _metres_into
+    from tomd_datasets.dataset.loading import depth_from_png_units
+
+    raw = np.arange(65536, dtype=np.uint16).reshape(256, 256)
+    want = (raw.astype(np.float64) / 256.0).astype(np.float32)
+    assert np.array_equal(depth_from_png_units(raw), want)
+    out = np.full((256, 256), np.nan, np.float32)
+    _metres_into(raw, out)
+    assert np.array_equal(out, want)  # bit for bit: 65535 -> 255.99609375
+    assert out[255, 255] == np.float32(255.99609375)
+    wide = np.full((256, 512), -1.0, np.float32)
+    _metres_into(raw, wide[:, ::2])  # a strided view: written in place all the same
+    assert np.array_equal(wide[:, ::2], want)
+    assert (wide[:, 1::2] == -1.0).all()
