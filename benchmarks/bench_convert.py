@@ -60,11 +60,16 @@ wall = time.perf_counter() - t
 me, ch = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
 cpu = me.ru_utime + me.ru_stime + ch.ru_utime + ch.ru_stime
 info = res.info
-files = info.files
-frames = sum(a.kept for a in info.accounting.values())
-labelled = sum(a.annotations.matched for a in info.accounting.values())
-stored = sum(f.rows for f in files.values())
-size = sum(f.bytes for f in files.values())
+if isinstance(info, dict):  # a tree from before the typed records: the parsed JSON
+    acc, files = info["accounting"].values(), info["files"].values()
+    frames = sum(a["kept"] for a in acc)
+    labelled = sum(a["annotations"]["matched"] for a in acc)
+    stored, size = sum(f["rows"] for f in files), sum(f["bytes"] for f in files)
+else:
+    acc, files = info.accounting.values(), info.files.values()
+    frames = sum(a.kept for a in acc)
+    labelled = sum(a.annotations.matched for a in acc)
+    stored, size = sum(f.rows for f in files), sum(f.bytes for f in files)
 import tomd_datasets
 print(json.dumps({"wall": wall, "cpu": cpu, "frames": frames, "labelled": labelled,
                   "stored_rows": stored, "bytes": size, "code": tomd_datasets.__file__}))

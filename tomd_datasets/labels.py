@@ -125,10 +125,29 @@ def _check_size(shape: tuple[int, ...], expected: tuple[int, int] | None, source
         )
 
 
-def _near(img: UInt8Array, colour: tuple[int, int, int], tol: int) -> UInt8Array:
-    lower = np.array([max(0, c - tol) for c in colour], dtype=np.uint8)
-    upper = np.array([min(255, c + tol) for c in colour], dtype=np.uint8)
-    return cv2.inRange(img, lower, upper)  # type: ignore[return-value]
+def _colour_bits(
+    img: UInt8Array, colours: tuple[tuple[int, int, int], ...], tol: int
+) -> UInt8Array:
+    """Per pixel, bit ``k`` set where the pixel is within ``tol`` of ``colours[k]`` in every
+    channel (``cv2.inRange`` of each colour, all at once; at most 8 colours).
+
+    One lookup table per channel maps a value to the colours it is near; the
+    three channels' bits ANDed are the colours the pixel is near.
+    """
+    planes = cv2.split(img)
+    bits: UInt8Array = cv2.LUT(planes[0], _near_lut(colours, 0, tol))  # type: ignore[assignment]
+    for ch in (1, 2):
+        cv2.bitwise_and(bits, cv2.LUT(planes[ch], _near_lut(colours, ch, tol)), dst=bits)
+    return bits
+
+
+def _near_lut(colours: tuple[tuple[int, int, int], ...], ch: int, tol: int) -> UInt8Array:
+    """Value → bit ``k`` set where the value is within ``tol`` of channel ``ch`` of colour ``k``."""
+    values = np.arange(256)
+    lut = np.zeros(256, dtype=np.uint8)
+    for k, colour in enumerate(colours):
+        lut |= (np.abs(values - colour[ch]) <= tol).astype(np.uint8) << k
+    return lut
 
 
 def _describe_colours(pixels: npt.NDArray[np.uint8], limit: int = 5) -> str:
@@ -181,22 +200,22 @@ def _decode_colour(img: UInt8Array, tol: int, source: str) -> BoolArray:
             raise _unknown(source, mixed, img, 0, "colours")
         ones: BoolArray = img[:, :, 0] == 1
         return ones
-    colours = {c: _near(img, c, tol) for c in (*_CONVENTIONS["palette"], _GREEN, _BLACK, _WHITE)}
-    matched = np.zeros(img.shape[:2], dtype=np.uint8)
-    for m in colours.values():
-        cv2.bitwise_or(matched, m, dst=matched)
-    bad = matched == 0
-    if bad.any():
-        raise _unknown(source, bad, img, tol, "colours")
-    present = {c for c, m in colours.items() if m.any()}
+    known = (*_CONVENTIONS["palette"], _GREEN, _BLACK, _WHITE)
+    bits = _colour_bits(img, known, tol)
+    if cv2.countNonZero(bits) != bits.size:
+        raise _unknown(source, bits == 0, img, tol, "colours")
+    n = 1 << len(known)
+    counts = cv2.calcHist([bits], [0], None, [n], [0, n]).reshape(-1)
+    seen = np.flatnonzero(counts)  # the sets of colours that occur, as bit patterns
+    present = {c for k, c in enumerate(known) if np.any(seen & (1 << k))}
     fits = [name for name, (t, n) in _CONVENTIONS.items() if present <= {t, n}]
     if not fits:
         raise AnnotationError(
             f"{source}: mask mixes colours of different conventions: "
             f"{', '.join(str(c) for c in sorted(present))}"
         )
-    traversable = _CONVENTIONS[fits[0]][0]
-    out: BoolArray = colours[traversable] > 0
+    bit = np.uint8(1 << known.index(_CONVENTIONS[fits[0]][0]))
+    out: BoolArray = (bits & bit) != 0
     return out
 
 
