@@ -293,14 +293,24 @@ def test_fast_rounding_gives_the_reference_integers(rounding):
 
 
 def test_the_kernel_has_no_fused_multiply_add():
-    """An FMA rounds once where the reference rounds twice: the maps would differ."""
-    project_to_depth(scan(4, 64).astype(np.float32), default_calibration())
-    project_to_depth(scan(4, 64).astype(np.float64), default_calibration())
-    assert len(zbuffer.signatures) >= 2
+    """An FMA rounds once where the reference rounds twice: the maps would differ.
+
+    Compiled afresh (the cached kernel keeps no assembly), with the kernel's flags.
+    """
+    from numba import njit
+
+    fresh = njit(nogil=True)(zbuffer.py_func)
+    calib, w, h = default_calibration(), 64, 48
+    for dtype in (np.float32, np.float64):
+        buf = np.zeros(w * h, dtype=np.int32)
+        pts = scan(4, 64).astype(dtype)
+        args = (calib.R, calib.t, calib.K, 1, 1, w, h, True, buf, np.empty(len(pts), np.int64))
+        fresh(pts, *args)
+    assert len(fresh.signatures) == 2
     arm = platform.machine().lower() in ("aarch64", "arm64")
     divide, fused = ("fdiv", ("fmadd", "fmsub", "fnmadd", "fnmsub")) if arm else ("divsd", FMA_X86)
-    for sig in zbuffer.signatures:
-        asm = zbuffer.inspect_asm(sig).lower()
+    for sig in fresh.signatures:
+        asm = fresh.inspect_asm(sig).lower()
         assert divide in asm  # the kernel's own machine code
         assert not [op for op in fused if op in asm]
 
