@@ -219,6 +219,7 @@ def main() -> int:
     ap.add_argument("--empty-splits", default="error", choices=["error", "omit"])
     ap.add_argument("--skip-before", action="store_true")
     ap.add_argument("--skip-ray", action="store_true")
+    ap.add_argument("--only", choices=["released", "bag"], help="convert only this input")
     args = ap.parse_args()
     results: dict[str, dict[str, float]] = {}
     runs: dict[str, list[dict[str, float]]] = {}
@@ -227,6 +228,8 @@ def main() -> int:
         tmp = Path(tmp_s)
         old = args.before_tree.resolve() if args.before_tree else tmp / "before"
         inputs = {"released": args.synth / "TOMD", "bag": args.synth / "bags"}
+        if args.only:
+            inputs = {args.only: inputs[args.only]}
         made = not args.skip_before and args.before_tree is None
         if made:
             subprocess.run(
@@ -263,7 +266,9 @@ def main() -> int:
                 # the run with the most frames per CPU-second (the least disturbed)
                 results[name] = max(rs, key=lambda r: r["frames"] / r["cpu"])
             if not args.only_num_proc_1:
-                r = run(ROOT, inputs["bag"], tmp / "a-bag-2", args.window, 2, "local", "", empty)
+                r = run(
+                    ROOT, args.synth / "bags", tmp / "a-bag-2", args.window, 2, "local", "", empty
+                )
                 results["after bag num-proc 2"] = r
                 print(_line("after bag num-proc 2", r), flush=True)
             if not args.skip_ray and not args.only_num_proc_1:
@@ -271,7 +276,7 @@ def main() -> int:
                 try:
                     r = run(
                         ROOT,
-                        inputs["bag"],
+                        args.synth / "bags",
                         tmp / "a-bag-ray",
                         args.window,
                         2,

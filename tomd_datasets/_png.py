@@ -12,6 +12,11 @@ verifying its CRC-32: a byte flipped in transit, a truncated file or a chunk
 that is not where the format puts it is found without inflating the image.
 It says whether the file is an 8-bit RGB image (one that decodes to the same
 pixels in every reader) so that its bytes can be stored as they are.
+
+The reader (:func:`decode_png`) decodes the common 8-bit forms with libdeflate
+and a compiled unfilter (:mod:`tomd_datasets._png_unfilter`), several times
+faster than libpng + zlib, to OpenCV's pixels; anything else, and anything it
+cannot vouch for, it leaves to OpenCV.
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ import numpy.typing as npt
 
 from tomd_datasets.errors import DecodeError
 
-__all__ = ["SIGNATURE", "PngFilter", "PngInfo", "encode_png", "inspect_png"]
+__all__ = ["SIGNATURE", "PngFilter", "PngInfo", "decode_png", "encode_png", "inspect_png"]
 
 SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -229,3 +234,61 @@ def _header(body: bytes, what: str) -> PngInfo:
     if comp != 0 or filt != 0 or interlace not in (0, 1):
         raise DecodeError(f"{what}: PNG header has an unknown compression, filter or interlace")
     return PngInfo(w, h, depth, colour, bool(interlace), False)
+
+
+def _bodies(buf: memoryview, kind: bytes) -> list[memoryview]:
+    """The bodies of every ``kind`` chunk, in order (of a PNG :func:`inspect_png` has passed)."""
+    out, pos, size = [], 8, len(buf)
+    while pos + 12 <= size:
+        (length,) = struct.unpack_from(">I", buf, pos)
+        if bytes(buf[pos + 4 : pos + 8]) == kind:
+            out.append(buf[pos + 8 : pos + 8 + length])
+        pos += 12 + length
+    return out
+
+
+def decode_png(data: bytes | bytearray | memoryview) -> npt.NDArray[np.uint8] | None:
+    """The pixels of an 8-bit, non-interlaced grey, RGB, RGBA or palette PNG; else None.
+
+    The array is what ``cv2.imdecode(data, cv2.IMREAD_UNCHANGED)`` gives, in
+    the file's channel order (RGB, RGBA) instead of OpenCV's BGR: ``(H, W)``
+    for grey, ``(H, W, 3)`` for RGB and palette, ``(H, W, 4)`` for RGBA.
+    None means "decode it with OpenCV": another form (16-bit, below 8 bits,
+    grey + alpha, interlaced, a ``tRNS`` chunk), or a file this decoder
+    cannot vouch for (a failed check, a stream libdeflate rejects, a palette
+    index past the palette). So a damaged file is reported by OpenCV, as it
+    was before this decoder.
+    """
+    try:
+        info = inspect_png(data, "PNG")
+    except DecodeError:
+        return None
+    if info.interlaced or info.bit_depth != 8 or info.transparency or info.colour_type == 4:
+        return None
+    buf = memoryview(data).cast("B")
+    h, w = info.height, info.width
+    samples = _SAMPLES[info.colour_type]
+    n = w * samples
+    parts = _bodies(buf, b"IDAT")
+    stream = parts[0] if len(parts) == 1 else b"".join(parts)
+    try:
+        raw = deflate.zlib_decompress(stream, h * (n + 1))
+    except deflate.DeflateError:
+        return None
+    if len(raw) != h * (n + 1):
+        return None
+    from tomd_datasets._png_unfilter import unfilter  # heavy: numba, only when decoding
+
+    rows = np.empty((h, n), np.uint8)
+    if unfilter(np.frombuffer(raw, np.uint8), samples, rows) >= 0:
+        return None
+    if info.colour_type == 3:
+        plte = _bodies(buf, b"PLTE")[0]
+        if len(plte) % 3:
+            return None
+        palette = np.frombuffer(plte, np.uint8).reshape(-1, 3)
+        if int(rows.max(initial=0)) >= len(palette):
+            return None
+        out: npt.NDArray[np.uint8] = palette[rows]
+        return out
+    return rows if samples == 1 else rows.reshape(h, w, samples)

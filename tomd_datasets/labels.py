@@ -320,6 +320,12 @@ def load_mask(
         raw = np.fromfile(p, dtype=np.uint8)  # also works for non-ASCII paths
     except OSError as err:
         raise AnnotationError(f"{p}: cannot read mask ({err.strerror or err})") from err
+    from tomd_datasets._png import SIGNATURE, decode_png
+
+    # the common 8-bit PNGs several times faster than OpenCV, to its pixels (RGB order)
+    fast = decode_png(raw.data) if raw[:8].tobytes() == SIGNATURE else None
+    if fast is not None:
+        return decode_mask(fast, expected_size=expected_size, source=str(p), tolerance=tolerance)
     img = cv2.imdecode(raw, cv2.IMREAD_UNCHANGED) if raw.size else None
     if img is None:
         raise AnnotationError(f"{p}: not a decodable image (empty or corrupt file?)")

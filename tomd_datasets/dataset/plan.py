@@ -285,8 +285,8 @@ def _scan(
         src.check_required()
         span = src.time_span()
         for sample in src.samples([Stream.LEFT]):
-            img = sample.value()
-            size = (int(img.shape[1]), int(img.shape[0]))
+            img = sample.image()  # a sound 8-bit RGB PNG gives its size undecoded
+            size = (img.width, img.height)
             break
         if size is None:
             raise DatasetError(f"{spec.paths[0]}: no left image to convert")

@@ -158,15 +158,16 @@ def open_source(
     Raises:
         SourceNotFoundError: ``spec`` is a path that holds no single recording.
     """
-    # heavy: cv2 and rosbags (the readers), not for code that only needs Stream or TopicMap
-    from tomd_datasets.sources.released import ReleasedSource
-    from tomd_datasets.sources.rosbag import BagSource
-
     if not isinstance(spec, SourceSpec):
         specs = discover_sources([spec], topic_map)
         if len(specs) != 1:
             raise SourceNotFoundError(f"{spec}: holds {len(specs)} sequences; name one of them")
         spec = specs[0]
+    # heavy: each reader imports its own (rosbags for bags, cv2 for both), only when used
     if spec.kind == "bag":
+        from tomd_datasets.sources.rosbag import BagSource
+
         return BagSource(spec.paths, topic_map, streams=streams, keep_ambiguous=keep_ambiguous)
+    from tomd_datasets.sources.released import ReleasedSource
+
     return ReleasedSource(spec.paths[0], topic_map, streams=streams)
