@@ -107,19 +107,59 @@ def _size_category(n: int) -> str:
     return "100K<n<1M"
 
 
+def _dataset_info(info: dict[str, Any]) -> list[dict[str, Any]] | dict[str, Any]:
+    """``dataset_info:`` as ``datasets``' ``DatasetInfosDict.to_dataset_card_data`` writes it.
+
+    Per config, by name: the config name, the features, the splits' sizes
+    (name, bytes, examples), the download and dataset sizes. One config is a
+    mapping rather than a list, without its name if that is ``default``.
+    """
+    infos = [
+        {
+            "config_name": name,
+            "features": schema.features_yaml(),  # a fresh list each: YAML would anchor a shared one
+            "splits": [
+                {"name": s, "num_bytes": v["num_bytes"], "num_examples": v["num_examples"]}
+                for s, v in c["splits"].items()
+            ],
+            "download_size": c["download_size"],
+            "dataset_size": c["dataset_size"],
+        }
+        for name, c in sorted(info["configs"].items())
+    ]
+    if len(infos) != 1:
+        return infos
+    only = infos[0]
+    if only["config_name"] == "default":
+        del only["config_name"]
+    return only
+
+
+def _configs(info: dict[str, Any]) -> list[dict[str, Any]]:
+    """``configs:`` as ``datasets``' ``MetadataConfigs`` writes it: by name, files per split."""
+    out = []
+    for name, c in sorted(info["configs"].items()):
+        data_files = [
+            {"split": split, "path": v["patterns"][0] if len(v["patterns"]) == 1 else v["patterns"]}
+            for split, v in c["splits"].items()
+        ]
+        entry: dict[str, Any] = {"config_name": name, "data_files": data_files}
+        if name == info["default_config"]:
+            entry["default"] = True
+        out.append(entry)
+    return out
+
+
 def card_data(info: dict[str, Any], static: dict[str, Any] | None = None) -> Any:
     """The card's metadata as ``huggingface_hub.DatasetCardData``.
 
     The static keys (``loading_script/card_metadata.yaml``) come first, then
-    the generated ones; ``configs:`` is written by ``datasets``'
-    ``MetadataConfigs`` and ``dataset_info:`` by ``DatasetInfosDict`` (features,
-    ``SplitDict`` sizes), so the YAML is what ``datasets`` itself writes.
+    the generated ones. ``configs:`` and ``dataset_info:`` are written in the
+    form ``datasets``' ``MetadataConfigs`` and ``DatasetInfosDict`` write
+    (``tests/tomd_datasets/dataset/test_card.py`` checks the YAML against
+    theirs), without importing ``datasets``: ``tomd convert`` does not load it.
     """
-    import datasets  # heavy: datasets and huggingface_hub, only when a card is written
-    from datasets.info import DatasetInfo, DatasetInfosDict
-    from datasets.splits import SplitDict, SplitInfo
-    from datasets.utils.metadata import MetadataConfigs
-    from huggingface_hub import DatasetCardData
+    from huggingface_hub import DatasetCardData  # heavy: huggingface_hub, only for a card
 
     fields: dict[str, Any] = dict(static or {})
     fields["license"] = info["settings"]["license"]
@@ -131,28 +171,9 @@ def card_data(info: dict[str, Any], static: dict[str, Any] | None = None) -> Any
     ) or sum(s["num_examples"] for c in info["configs"].values() for s in c["splits"].values())
     fields["size_categories"] = [_size_category(total)]
     data = DatasetCardData(**fields)
-    configs: dict[str, dict[str, Any]] = {}
-    infos: dict[str, Any] = {}
-    for name, c in info["configs"].items():
-        data_files = [
-            {"split": split, "path": v["patterns"][0] if len(v["patterns"]) == 1 else v["patterns"]}
-            for split, v in c["splits"].items()
-        ]
-        entry: dict[str, Any] = {"data_files": data_files}
-        if name == info["default_config"]:
-            entry["default"] = True
-        configs[name] = entry
-        splits = SplitDict()
-        for s, v in c["splits"].items():
-            splits.add(SplitInfo(name=s, num_bytes=v["num_bytes"], num_examples=v["num_examples"]))
-        infos[name] = DatasetInfo(
-            features=datasets.Features(schema.features(name)),
-            splits=splits,
-            download_size=c["download_size"],
-            dataset_size=c["dataset_size"],
-        )
-    MetadataConfigs(configs).to_dataset_card_data(data)
-    DatasetInfosDict(infos).to_dataset_card_data(data)
+    if info["configs"]:
+        data["configs"] = _configs(info)
+        data["dataset_info"] = _dataset_info(info)
     return data
 
 
@@ -252,7 +273,7 @@ def render_card(info: dict[str, Any], *, repo: str = "tomd") -> str:
     Raises:
         DatasetError: the template is missing or names an unknown placeholder.
     """
-    from huggingface_hub import DatasetCard  # heavy: as card_data
+    from huggingface_hub import DatasetCard  # heavy: huggingface_hub, as card_data
 
     tdir = template_dir()
     static = yaml.safe_load((tdir / _METADATA).read_text(encoding="utf-8")) or {}

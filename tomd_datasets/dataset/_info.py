@@ -22,7 +22,6 @@ from tomd_datasets._fields import Fields
 from tomd_datasets._io import atomic_write_text
 from tomd_datasets.dataset import schema
 from tomd_datasets.dataset._errors import RecordError
-from tomd_datasets.dataset.loading import check_format_version, read_info
 
 __all__ = [
     "Accounting",
@@ -351,6 +350,9 @@ class DatasetInfo:
         """
         if not isinstance(data, dict):
             raise RecordError(f"{where}: {schema.INFO_FILE} is not a JSON object")
+        # heavy: the loader (huggingface_hub's downloads), not for a conversion's own record
+        from tomd_datasets.dataset.loading import check_format_version
+
         check_format_version(data, where)
         return _info_from_fields(Fields(data, f"{where} ({schema.INFO_FILE})", RecordError))
 
@@ -362,6 +364,8 @@ class DatasetInfo:
             RepositoryNotFoundError: no such folder / repository, or no ``tomd_info.json``.
             FormatVersionError, RecordError: as :meth:`from_json`.
         """
+        from tomd_datasets.dataset.loading import read_info  # heavy: as from_json
+
         try:
             data = read_info(path, revision=revision)
         except ValueError as err:  # json.JSONDecodeError

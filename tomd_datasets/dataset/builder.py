@@ -4,7 +4,7 @@ A *shard* is one sequence's LiDAR frames in one time window. Turning a shard
 into rows is a pure function, :func:`generate_rows`, of a :class:`ShardSpec`
 (the source, the window, the settings): the same spec gives the same rows in
 the same order on any machine. ``tomd convert`` runs it per shard
-(:mod:`.shard`) and writes the rows with :func:`row_features`; this module is
+(:mod:`.shard`) and writes the rows with :func:`~.schema.arrow_schema`; this module is
 the one definition of a row (a ``datasets`` user gets the rows by converting
 with ``tomd convert`` and loading the folder with ``datasets.load_dataset``).
 
@@ -17,7 +17,7 @@ check (*pass-through*: a PNG's header and chunk CRCs, nothing inflated; a JPEG
 decoded); raw images are PNG-encoded with :data:`PNG_SETTINGS` (see
 ``benchmarks/bench_png.py``).
 
-This module imports ``datasets`` at module level: import it only when building.
+This module imports OpenCV at module level (not ``datasets``): import it only when building.
 """
 
 from __future__ import annotations
@@ -29,7 +29,6 @@ from pathlib import Path
 from typing import Any, Literal
 
 import cv2
-import datasets
 import numpy as np
 import numpy.typing as npt
 
@@ -57,7 +56,6 @@ __all__ = [
     "frame_row",
     "generate_rows",
     "plan_shards",
-    "row_features",
     "sparse_depth",
 ]
 
@@ -376,7 +374,7 @@ def frame_row(
     calibration_json: str | None = None,
     pass_through: dict[str, int] | None = None,
 ) -> dict[str, Any]:
-    """One frame as a row (see :mod:`.schema`; column order as :func:`row_features`).
+    """One frame as a row (see :mod:`.schema`; column order as :func:`~.schema.features_dict`).
 
     ``pass_through`` (when given) counts, per image column, the images stored
     as their recorded bytes.
@@ -501,8 +499,3 @@ def generate_rows(
             )
             rep.rows += 1
             yield f"{shard.sequence}/{frame.timestamp_ns}", row, mask_path
-
-
-def row_features() -> datasets.Features:
-    """The features of every stored row (the schema all configs share)."""
-    return schema.features(schema.SEQUENCES)

@@ -4,7 +4,7 @@ Everything a writer, a reader or a validator needs to agree on lives here:
 the format version and its compatibility rule, the file layout (path
 templates), the configs and splits, the column names, their encodings, and
 the ``datasets`` features. Nothing here imports ``datasets`` or ``pyarrow`` at
-module level; :func:`features` does, when called.
+module level; :func:`features` and :func:`arrow_schema` do, when called.
 
 Layout of a repository (``DIR`` is what ``tomd convert --out`` writes and what
 ``tomd push`` uploads)::
@@ -38,6 +38,7 @@ repository's own ``tomd_info.json`` (``requires``) when it is newer than us.
 
 from __future__ import annotations
 
+import json
 import re
 from typing import TYPE_CHECKING, Any, Final
 
@@ -46,6 +47,7 @@ from tomd_datasets.illumination import UNKNOWN_LEVEL as _UNKNOWN
 
 if TYPE_CHECKING:
     import datasets
+    import pyarrow as pa
 
 __all__ = [
     "ANNOTATED",
@@ -94,7 +96,10 @@ __all__ = [
     "UNLABELLED",
     "VALIDATION",
     "WORK_DIR",
+    "arrow_schema",
     "features",
+    "features_dict",
+    "features_yaml",
     "is_incomplete_card",
     "labelled_group",
     "parse_version",
@@ -275,12 +280,58 @@ COLUMNS: Final[dict[str, str]] = {
 _COV = ("ee", "en", "eu", "ne", "nn", "nu", "ue", "un", "uu")
 
 
-def features(config: str) -> datasets.Features:
-    """The ``datasets.Features`` of one config (the same for every config).
+def _value(dtype: str) -> dict[str, str]:
+    return {"dtype": dtype, "_type": "Value"}
 
-    Only scalar ``Value``, ``Image``, ``ClassLabel`` and nested structs are
-    used: ``datasets`` 4+ writes list features as ``List``, a type 3.x does not
-    know, and 3.6 must be able to read these repositories.
+
+def features_dict() -> dict[str, Any]:
+    """The row features in ``datasets``' own serialised form (``Features.to_dict()``).
+
+    The one definition of the columns' types: :func:`features` parses it with
+    ``datasets``; :func:`arrow_schema` and :func:`features_yaml` translate it
+    without importing ``datasets``, so ``tomd convert`` does not load it
+    (about a second of start-up per process). Only scalar ``Value``,
+    ``Image``, ``ClassLabel`` and nested structs are used: ``datasets`` 4+
+    writes list features as ``List``, a type 3.x does not know, and 3.6 must
+    be able to read these repositories. A fresh dict on every call.
+    """
+    f64 = _value("float64")
+    xyz = {a: f64 for a in "xyz"}
+    image = {"_type": "Image"}
+    # one schema for every config: the configs share their files
+    return {
+        SEQUENCE: _value("string"),
+        FRAME_INDEX: _value("int32"),
+        TIMESTAMP: _value("int64"),
+        LEFT_TIMESTAMP: _value("int64"),
+        LEFT: dict(image),
+        RIGHT_TIMESTAMP: _value("int64"),
+        RIGHT: dict(image),
+        SPARSE_DEPTH: dict(image),
+        DENSE_DEPTH: dict(image),
+        MASK: dict(image),
+        LUX: _value("float32"),
+        ILLUMINATION: {"names": list(ILLUMINATION_NAMES), "_type": "ClassLabel"},
+        GNSS: {
+            "latitude": f64,
+            "longitude": f64,
+            "altitude": f64,
+            "status": _value("int8"),
+            "covariance_type": _value("uint8"),
+            "covariance": {c: f64 for c in _COV},
+        },
+        IMU: {
+            "orientation": {a: f64 for a in "xyzw"},
+            "angular_velocity": dict(xyz),
+            "linear_acceleration": dict(xyz),
+        },
+        CMD_VEL: {"linear": dict(xyz), "angular": dict(xyz)},
+        CALIBRATION: _value("string"),
+    }
+
+
+def features(config: str) -> datasets.Features:
+    """The ``datasets.Features`` of one config (the same for every config): :func:`features_dict`.
 
     Raises:
         ValueError: ``config`` is not one of :data:`CONFIGS`.
@@ -289,43 +340,54 @@ def features(config: str) -> datasets.Features:
 
     if config not in CONFIGS:
         raise ValueError(f"unknown config {config!r}; configs are {', '.join(CONFIGS)}")
-    # one schema for every config: the configs share their files
-    f64 = ds.Value("float64")
-    xyz = {a: f64 for a in "xyz"}
-    cols: dict[str, Any] = {
-        SEQUENCE: ds.Value("string"),
-        FRAME_INDEX: ds.Value("int32"),
-        TIMESTAMP: ds.Value("int64"),
-        LEFT_TIMESTAMP: ds.Value("int64"),
-        LEFT: ds.Image(),
-    }
-    cols[RIGHT_TIMESTAMP] = ds.Value("int64")
-    cols[RIGHT] = ds.Image()
-    cols.update(
-        {
-            SPARSE_DEPTH: ds.Image(),
-            DENSE_DEPTH: ds.Image(),
-            MASK: ds.Image(),
-            LUX: ds.Value("float32"),
-            ILLUMINATION: ds.ClassLabel(names=list(ILLUMINATION_NAMES)),
-            GNSS: {
-                "latitude": f64,
-                "longitude": f64,
-                "altitude": f64,
-                "status": ds.Value("int8"),
-                "covariance_type": ds.Value("uint8"),
-                "covariance": {c: f64 for c in _COV},
-            },
-            IMU: {
-                "orientation": {a: f64 for a in "xyzw"},
-                "angular_velocity": dict(xyz),
-                "linear_acceleration": dict(xyz),
-            },
-            CMD_VEL: {"linear": dict(xyz), "angular": dict(xyz)},
-            CALIBRATION: ds.Value("string"),
-        }
-    )
-    return ds.Features(cols)
+    return ds.Features.from_dict(features_dict())
+
+
+def _arrow_type(feature: dict[str, Any]) -> pa.DataType:
+    import pyarrow as pa
+
+    kind = feature.get("_type")
+    if kind == "Value":
+        return pa.type_for_alias(feature["dtype"])
+    if kind == "Image":  # datasets' storage of an image: its bytes, or a path
+        return pa.struct({"bytes": pa.binary(), "path": pa.string()})
+    if kind == "ClassLabel":
+        return pa.int64()
+    if kind is None:
+        return pa.struct([pa.field(k, _arrow_type(v)) for k, v in feature.items()])
+    raise ValueError(f"no Arrow type for feature type {kind!r}")  # pragma: no cover
+
+
+def arrow_schema() -> pa.Schema:
+    """The Parquet schema of every stored row, as ``features(c).arrow_schema`` gives it.
+
+    The same fields, and the same ``huggingface`` metadata (the features as
+    JSON), from which ``datasets`` reads a file's features; built with pyarrow
+    alone (``tests/tomd_datasets/dataset/test_schema.py`` checks it against
+    ``datasets``).
+    """
+    import pyarrow as pa
+
+    feats = features_dict()
+    meta = {"huggingface": json.dumps({"info": {"features": feats}})}
+    return pa.schema([pa.field(k, _arrow_type(v)) for k, v in feats.items()], metadata=meta)
+
+
+def _yaml_feature(feature: dict[str, Any]) -> dict[str, Any]:
+    kind = feature.get("_type")
+    if kind == "Value":
+        return {"dtype": feature["dtype"]}
+    if kind == "Image":
+        return {"dtype": "image"}
+    if kind == "ClassLabel":  # the Hub wants the label ids as string keys
+        names = {str(i): name for i, name in enumerate(feature["names"])}
+        return {"dtype": {"class_label": {"names": names}}}
+    return {"struct": [{"name": k, **_yaml_feature(v)} for k, v in feature.items()]}
+
+
+def features_yaml() -> list[dict[str, Any]]:
+    """The card's ``dataset_info.features``: the YAML form ``datasets`` writes of the features."""
+    return [{"name": k, **_yaml_feature(v)} for k, v in features_dict().items()]
 
 
 #: Order of the 3×3 covariance entries stored under ``gnss.covariance`` (row-major ENU).

@@ -2,7 +2,7 @@
 
 :func:`run_shard` is a pure function of its :class:`~.builder.ShardSpec`: it
 reads the shard's time window, builds the rows with the builder
-(:func:`~.builder.generate_rows`, encoded by :func:`~.builder.row_features`)
+(:func:`~.builder.generate_rows`, typed by :func:`~.schema.arrow_schema`)
 and streams each row into the file of its group (``unlabelled`` or
 ``<split>-<level>``, see :mod:`.schema`). The same spec gives the same bytes
 on any machine and in any process, so engines only decide where it runs.
@@ -324,13 +324,12 @@ def _build(
     spec: ShardSpec, rep: ShardReport, rows: _Rows, tick: Callable[[int], None] | None
 ) -> list[Piece]:
     """Stream the shard's rows into their groups' files; their entries once all are closed."""
-    from tomd_datasets.dataset.builder import generate_rows, row_features
+    from tomd_datasets.dataset.builder import generate_rows
 
-    features = row_features()
     seen = 0
     for _key, row, mask_path in generate_rows(spec, rep):
         group = _group(spec, mask_path, int(row[schema.ILLUMINATION]))
-        rows.add(group, features.encode_example(row), _row_bytes(row))
+        rows.add(group, row, _row_bytes(row))
         if tick is not None and rep.frames.read > seen:
             tick(rep.frames.read - seen)
             seen = rep.frames.read
@@ -366,7 +365,7 @@ def run_shard(
         SourceError, CalibrationError, AnnotationError, GeometryError: bad input,
             naming the file (as :func:`~.builder.generate_rows` raises them).
     """
-    from tomd_datasets.dataset.builder import ShardReport, row_features
+    from tomd_datasets.dataset.builder import ShardReport
 
     work = Path(work)
     done = report_path(work, spec.index)
@@ -375,7 +374,7 @@ def run_shard(
     (work / TMP).mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f"shard-{spec.index:05d}-", dir=work / TMP))
     rep = ShardReport(spec.index, spec.sequence, FrameReport(spec.sequence))
-    rows = _Rows(spec, tmp, row_features().arrow_schema)
+    rows = _Rows(spec, tmp, schema.arrow_schema())
     try:
         pieces = _build(spec, rep, rows, tick)
         for piece in pieces:

@@ -60,3 +60,57 @@ def test_unknown_or_broken_placeholders_are_errors(tmp_path):
         card_from_template(DatasetCard, data, broken, writer="me")
     with pytest.raises(ValueError, match="unknown placeholder"):
         card_from_template(DatasetCard, data, good, error=ValueError)
+
+
+def _card_yaml_by_datasets(info: dict, static: dict) -> dict:
+    """The card's YAML as ``datasets``' own classes write it (the reference)."""
+    import datasets
+    from datasets.info import DatasetInfo, DatasetInfosDict
+    from datasets.splits import SplitDict, SplitInfo
+    from datasets.utils.metadata import MetadataConfigs
+    from huggingface_hub import DatasetCardData
+
+    from tomd_datasets.dataset._card import card_data
+
+    data = DatasetCardData(**card_data(info, static).to_dict())
+    data.pop("configs"), data.pop("dataset_info")
+    configs, infos = {}, {}
+    for name, c in info["configs"].items():
+        files = [
+            {"split": s, "path": v["patterns"][0] if len(v["patterns"]) == 1 else v["patterns"]}
+            for s, v in c["splits"].items()
+        ]
+        configs[name] = {"data_files": files}
+        if name == info["default_config"]:
+            configs[name]["default"] = True
+        splits = SplitDict()
+        for s, v in c["splits"].items():
+            splits.add(SplitInfo(name=s, num_bytes=v["num_bytes"], num_examples=v["num_examples"]))
+        infos[name] = DatasetInfo(
+            features=datasets.Features(schema.features(schema.SEQUENCES)),  # every config
+            splits=splits,
+            download_size=c["download_size"],
+            dataset_size=c["dataset_size"],
+        )
+    MetadataConfigs(configs).to_dataset_card_data(data)
+    DatasetInfosDict(infos).to_dataset_card_data(data)
+    return data.to_dict()
+
+
+@pytest.mark.parametrize("keep", ["all", "one", "default"])
+def test_the_yaml_is_what_datasets_writes(info, keep):
+    """configs: and dataset_info: are written without datasets, in datasets' own form."""
+    static = yaml.safe_load((template_dir() / "card_metadata.yaml").read_text())
+    info = json.loads(json.dumps(info))
+    if keep == "one":  # one config: datasets writes dataset_info as a mapping, name first
+        info["configs"] = {schema.SEQUENCES: info["configs"][schema.SEQUENCES]}
+        info["default_config"] = schema.SEQUENCES
+    elif keep == "default":  # a config named "default" loses its name
+        info["configs"] = {"default": info["configs"][schema.ANNOTATED]}
+        info["default_config"] = "default"
+    assert len(info["configs"]) == (3 if keep == "all" else 1)
+    ours = card_yaml(info, static)
+    want = _card_yaml_by_datasets(info, static)
+    assert ours == want
+    # the same YAML text, keys in the same order
+    assert yaml.safe_dump(ours, sort_keys=False) == yaml.safe_dump(want, sort_keys=False)

@@ -221,3 +221,23 @@ def test_bag_jpeg_images_are_passed_through(tmp_path):
         for col in (schema.LEFT, schema.RIGHT):
             assert row[col]["bytes"][:3] == b"\xff\xd8\xff"  # JPEG, as recorded
             assert decode_image(row[col]).shape == (36, 64, 3)
+
+
+def test_convert_does_not_load_datasets(synth_dir, tmp_path):
+    """Conversion writes Parquet and the card with pyarrow alone: no second of start-up
+    for ``datasets`` in every process (a ``--shard`` job on a scheduler is one process)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from tomd_datasets.dataset import ConvertOptions, convert\n"
+        f"convert([{str(synth_dir / 'TOMD')!r}], {str(tmp_path / 'out')!r}, "
+        "ConvertOptions(progress=False))\n"
+        "print(sorted(m for m in ('datasets', 'torch', 'rosbags', "
+        "'tomd_datasets.dataset.loading') if m in sys.modules))\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stdout.strip().splitlines()[-1] == "[]"
+    assert (tmp_path / "out" / schema.INFO_FILE).is_file()

@@ -46,3 +46,15 @@ def test_paths_and_names():
         schema.parse_version("v1")
     with pytest.raises(ValueError, match="unknown config"):
         schema.features("nope")
+
+
+def test_arrow_schema_and_yaml_are_datasets_own():
+    """Built without datasets, they are what datasets makes of the features."""
+    feats = schema.features(schema.SEQUENCES)
+    assert feats.to_dict() == schema.features_dict()
+    # the same fields, and the same "huggingface" metadata, byte for byte
+    assert schema.arrow_schema().equals(feats.arrow_schema, check_metadata=True)
+    assert schema.features_yaml() == feats._to_yaml_list()
+    names = {"0": "low", "1": "medium", "2": "high"}
+    ill = next(f for f in schema.features_yaml() if f["name"] == schema.ILLUMINATION)
+    assert ill["dtype"] == {"class_label": {"names": names}}
