@@ -1,11 +1,11 @@
-"""The dataset card: ``huggingface_hub``'s ``DatasetCard.from_template`` over ``loading_script/``.
+"""The dataset card: ``DatasetCard.from_template``'s text over ``loading_script/``.
 
 The YAML's ``configs:`` (data files per split) and ``dataset_info:`` (features,
 split sizes) are generated from ``tomd_info.json`` and the schema, never hand
 edited; ``datasets`` reads both (``dataset_info`` split sizes are verified when
 a split is loaded). The prose is the Jinja template ``card_template.md``
-(``{{ card_data }}`` is the YAML), filled by :func:`card_from_template`, which
-the model cards use too.
+(``{{ card_data }}`` is the YAML), filled by :func:`render_template` (what
+``huggingface_hub``'s ``from_template`` does), which the model cards use too.
 """
 
 from __future__ import annotations
@@ -25,7 +25,14 @@ from tomd_datasets.errors import DatasetError
 if TYPE_CHECKING:
     from huggingface_hub import CardData, RepoCard
 
-__all__ = ["card_data", "card_from_template", "card_yaml", "render_card", "template_dir"]
+__all__ = [
+    "card_data",
+    "card_from_template",
+    "card_yaml",
+    "render_card",
+    "render_template",
+    "template_dir",
+]
 
 _TEMPLATE = "card_template.md"
 _METADATA = "card_metadata.yaml"
@@ -56,19 +63,22 @@ def template_dir() -> Path:
     )
 
 
-def card_from_template(
-    card_cls: type[CardT],
+def render_template(
     data: CardData,
     template: Path,
     *,
     error: type[Exception] = DatasetError,
     **values: Any,
-) -> CardT:
-    """``card_cls.from_template(data, template_path=template, **values)``, names checked first.
+) -> str:
+    """The text ``RepoCard.from_template(data, template_path=template, **values)`` writes.
 
-    ``card_cls`` is ``huggingface_hub``'s ``DatasetCard`` or ``ModelCard`` and
-    ``data`` its card data; the template writes the YAML as ``{{ card_data }}``.
-    Jinja leaves an unknown name empty; here it is an error instead.
+    ``huggingface_hub``'s own recipe: the Jinja template rendered with the
+    card data's fields and ``values``, ``{{ card_data }}`` being the data's
+    YAML; done here so that writing a card does not import ``huggingface_hub``'s
+    ``repocard`` and, with it, the Hub client (about 0.6 s of start-up per
+    process). ``tests/tomd_datasets/dataset/test_card.py`` checks the text
+    against ``DatasetCard.from_template``'s. Jinja leaves an unknown name
+    empty; here it is an error instead.
 
     Raises:
         error: the template names a value that is not given, or is not valid Jinja.
@@ -81,8 +91,28 @@ def card_from_template(
     unknown = sorted(names - set(values) - {"card_data"})
     if unknown:
         raise error(f"{template}: unknown placeholder(s) {', '.join(unknown)}")
-    card: CardT = card_cls.from_template(data, template_path=str(template), **values)
-    return card
+    kwargs = {**data.to_dict(), **values}  # the values win, as in from_template
+    out: str = jinja2.Template(text).render(card_data=data.to_yaml(), **kwargs)
+    return out
+
+
+def card_from_template(
+    card_cls: type[CardT],
+    data: CardData,
+    template: Path,
+    *,
+    error: type[Exception] = DatasetError,
+    **values: Any,
+) -> CardT:
+    """``card_cls.from_template(data, template_path=template, **values)``, names checked first.
+
+    ``card_cls`` is ``huggingface_hub``'s ``DatasetCard`` or ``ModelCard`` and
+    ``data`` its card data; the text is :func:`render_template`'s.
+
+    Raises:
+        error: the template names a value that is not given, or is not valid Jinja.
+    """
+    return card_cls(render_template(data, template, error=error, **values))
 
 
 def _dropped(acc: dict[str, Any]) -> str:
@@ -159,7 +189,8 @@ def card_data(info: dict[str, Any], static: dict[str, Any] | None = None) -> Any
     (``tests/tomd_datasets/dataset/test_card.py`` checks the YAML against
     theirs), without importing ``datasets``: ``tomd convert`` does not load it.
     """
-    from huggingface_hub import DatasetCardData  # heavy: huggingface_hub, only for a card
+    # huggingface_hub's card data alone: its repocard module imports the Hub client
+    from huggingface_hub.repocard_data import DatasetCardData
 
     fields: dict[str, Any] = dict(static or {})
     fields["license"] = info["settings"]["license"]
@@ -273,12 +304,9 @@ def render_card(info: dict[str, Any], *, repo: str = "tomd") -> str:
     Raises:
         DatasetError: the template is missing or names an unknown placeholder.
     """
-    from huggingface_hub import DatasetCard  # heavy: huggingface_hub, as card_data
-
     tdir = template_dir()
     static = yaml.safe_load((tdir / _METADATA).read_text(encoding="utf-8")) or {}
-    card = card_from_template(
-        DatasetCard,
+    return render_template(
         card_data(info, static),
         tdir / _TEMPLATE,
         writer=info["writer"],
@@ -298,4 +326,3 @@ def render_card(info: dict[str, Any], *, repo: str = "tomd") -> str:
         ),
         sources_table=_sources_table(info),
     )
-    return str(card)

@@ -114,3 +114,41 @@ def test_the_yaml_is_what_datasets_writes(info, keep):
     assert ours == want
     # the same YAML text, keys in the same order
     assert yaml.safe_dump(ours, sort_keys=False) == yaml.safe_dump(want, sort_keys=False)
+
+
+def test_the_card_text_is_what_huggingface_hub_writes(info):
+    """render_card renders the template itself; DatasetCard.from_template is the reference."""
+    from tomd_datasets.dataset._card import card_data
+
+    tdir = template_dir()
+    static = yaml.safe_load((tdir / "card_metadata.yaml").read_text())
+    text = render_card(info, repo="my-lab/tomd")
+    # the same values render_card passes, read back from the card it wrote
+    card = DatasetCard(text)
+    assert card.data.to_dict() == card_yaml(info, static)
+    values = {
+        "writer": info["writer"],
+        "requires": info["requires"],
+        "format_version": info["format_version"],
+        "repo": "my-lab/tomd",
+        "ratios": ":".join(f"{r:g}" for r in info["settings"]["ratios"]),
+        "seed": str(info["settings"]["seed"]),
+        "completion": info["settings"]["completion"],
+        "license": info["settings"]["license"],
+    }
+    from tomd_datasets.dataset import _card
+
+    values.update(
+        configs_table=_card._configs_table(info),
+        splits_table=_card._splits_table(info),
+        pass_through=_card._pass_through(info),
+        notes=_card._notes(info),
+        columns_table=_card.markdown_table(
+            ["column", "content"], [[f"`{k}`", v] for k, v in schema.COLUMNS.items()]
+        ),
+        sources_table=_card._sources_table(info),
+    )
+    want = DatasetCard.from_template(
+        card_data(info, static), template_path=str(tdir / "card_template.md"), **values
+    )
+    assert text == str(want)
