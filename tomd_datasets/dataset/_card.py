@@ -91,7 +91,7 @@ def render_template(
     unknown = sorted(names - set(values) - {"card_data"})
     if unknown:
         raise error(f"{template}: unknown placeholder(s) {', '.join(unknown)}")
-    kwargs = {**data.to_dict(), **values}  # the values win, as in from_template
+    kwargs = {**data.to_dict(), **values}  # type: ignore[no-untyped-call]  # the values win, as in from_template
     out: str = jinja2.Template(text).render(card_data=data.to_yaml(), **kwargs)
     return out
 

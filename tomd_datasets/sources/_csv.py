@@ -12,7 +12,7 @@ from __future__ import annotations
 import csv
 import io
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +23,15 @@ from tomd_datasets.errors import DecodeError
 from tomd_datasets.sources.records import GnssFix, ImuReading, Twist
 from tomd_datasets.timestamps import parse_timestamp
 
-__all__ = ["CsvTable", "gnss_rows", "imu_rows", "lux_rows", "read_csv_table", "twist_rows"]
+__all__ = [
+    "CsvTable",
+    "RowValues",
+    "gnss_rows",
+    "imu_rows",
+    "lux_rows",
+    "read_csv_table",
+    "twist_rows",
+]
 
 _MAX_CSV_BYTES = 2 << 30
 
@@ -156,6 +164,26 @@ def read_csv_table(path: Path) -> CsvTable:
     return CsvTable(path, norm, rows)
 
 
+class RowValues:
+    """A CSV stream's decoded values, each built when asked for.
+
+    The columns are parsed and checked at once (a bad cell is an error when
+    the file is opened); the record of row ``i`` (an :class:`ImuReading`, a
+    :class:`GnssFix`, ...) is made by ``at(i)``, so a shard that reads one
+    time window builds only that window's records, not the whole sequence's.
+    """
+
+    def __init__(self, n: int, make: Callable[[int], Any]) -> None:
+        self._n, self._make = n, make
+
+    def __len__(self) -> int:
+        return self._n
+
+    def at(self, i: int) -> Any:
+        """Row ``i``'s value (``0 <= i < len``)."""
+        return self._make(i)
+
+
 def _axes(prefixes: Sequence[str], axes: str) -> list[tuple[str, ...]]:
     return [tuple(f"{p}{a}" for p in prefixes) for a in axes]
 
@@ -171,20 +199,18 @@ _TW_LIN = _axes(("linear_", "twist_linear_", "lin_", "v"), "xyz")
 _TW_ANG = _axes(("angular_", "twist_angular_", "ang_", "w"), "xyz")
 
 
-def imu_rows(t: CsvTable) -> list[Any]:
+def imu_rows(t: CsvTable) -> RowValues:
     cols = [t.need(g[0], *g) for g in (*_IMU_ORI, *_IMU_GYR, *_IMU_ACC)]
     data = np.stack([t.floats(c) for c in cols], axis=1) if len(t) else np.zeros((0, 10))
-    return [
-        ImuReading(
-            (float(r[0]), float(r[1]), float(r[2]), float(r[3])),
-            (float(r[4]), float(r[5]), float(r[6])),
-            (float(r[7]), float(r[8]), float(r[9])),
-        )
-        for r in data
-    ]
+
+    def make(i: int) -> ImuReading:
+        r = data[i].tolist()
+        return ImuReading((r[0], r[1], r[2], r[3]), (r[4], r[5], r[6]), (r[7], r[8], r[9]))
+
+    return RowValues(len(data), make)
 
 
-def gnss_rows(t: CsvTable, notes: list[str]) -> list[Any]:
+def gnss_rows(t: CsvTable, notes: list[str]) -> RowValues:
     lat = t.floats(t.need("latitude", "latitude", "lat"))
     lon = t.floats(t.need("longitude", "longitude", "lon", "lng"))
     alt = t.floats(t.need("altitude", "altitude", "alt", "height"))
@@ -204,17 +230,18 @@ def gnss_rows(t: CsvTable, notes: list[str]) -> list[Any]:
         cov = np.zeros((len(t), 9))
     ci = t.find("position_covariance_type", "covariance_type")
     ctype = _small_ints(t, ci, 0, 255) if ci is not None else np.zeros(len(t))
-    return [
-        GnssFix(
+
+    def make(i: int) -> GnssFix:
+        return GnssFix(
             float(lat[i]),
             float(lon[i]),
             float(alt[i]),
             int(status[i]),
-            tuple(float(x) for x in cov[i]),
+            tuple(cov[i].tolist()),
             int(ctype[i]),
         )
-        for i in range(len(t))
-    ]
+
+    return RowValues(len(t), make)
 
 
 def _small_ints(t: CsvTable, col: int, lo: int, hi: int) -> npt.NDArray[np.float64]:
@@ -230,7 +257,7 @@ def _small_ints(t: CsvTable, col: int, lo: int, hi: int) -> npt.NDArray[np.float
     return vals
 
 
-def lux_rows(t: CsvTable) -> list[Any]:
+def lux_rows(t: CsvTable) -> RowValues:
     col = t.need("lux", "lux", "illuminance", "data", "value", "light")
     vals = t.floats(col)
     bad = ~(np.isfinite(vals) & (vals >= 0))
@@ -239,13 +266,15 @@ def lux_rows(t: CsvTable) -> list[Any]:
         raise DecodeError(
             f"{t.path}: row {r + 2}, column {t.header[col]}: {vals[r]!r} is not a lux reading"
         )
-    return [float(v) for v in vals]
+    return RowValues(len(vals), lambda i: float(vals[i]))
 
 
-def twist_rows(t: CsvTable) -> list[Any]:
+def twist_rows(t: CsvTable) -> RowValues:
     cols = [t.need(g[0], *g) for g in (*_TW_LIN, *_TW_ANG)]
     data = np.stack([t.floats(c) for c in cols], axis=1) if len(t) else np.zeros((0, 6))
-    return [
-        Twist((float(r[0]), float(r[1]), float(r[2])), (float(r[3]), float(r[4]), float(r[5])))
-        for r in data
-    ]
+
+    def make(i: int) -> Twist:
+        r = data[i].tolist()
+        return Twist((r[0], r[1], r[2]), (r[3], r[4], r[5]))
+
+    return RowValues(len(data), make)

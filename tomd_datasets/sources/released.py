@@ -33,6 +33,7 @@ from numpy.lib import format as npy
 from tomd_datasets.errors import DecodeError, SourceNotFoundError, StreamError
 from tomd_datasets.sources._csv import (
     CsvTable,
+    RowValues,
     gnss_rows,
     imu_rows,
     lux_rows,
@@ -164,7 +165,7 @@ def is_released_sequence(path: Path, topic_map: TopicMap | None = None) -> bool:
     return any((path / r).is_dir() for r in rels)
 
 
-_CSV_DECODERS: dict[Stream, Callable[[CsvTable, list[str]], list[Any]]] = {
+_CSV_DECODERS: dict[Stream, Callable[[CsvTable, list[str]], RowValues]] = {
     Stream.IMU: lambda t, n: imu_rows(t),
     Stream.GNSS: gnss_rows,
     Stream.LUX: lambda t, n: lux_rows(t),
@@ -205,7 +206,8 @@ class ReleasedSource:
         self.ambiguous: dict[Stream, tuple[TopicInfo, ...]] = {}
         self.notes: list[str] = []
         self._files: dict[Stream, list[tuple[int, Path]]] = {}
-        self._rows: dict[Stream, tuple[npt.NDArray[np.int64], list[Any]]] = {}
+        # per CSV stream: stamps in time order, the values, and each stamp's row
+        self._rows: dict[Stream, tuple[npt.NDArray[np.int64], RowValues, npt.NDArray[np.intp]]] = {}
 
     def __enter__(self) -> ReleasedSource:
         self.open()
@@ -290,7 +292,7 @@ class ReleasedSource:
         order = np.argsort(times, kind="stable")
         if np.any(np.diff(times) < 0):
             self.notes.append(f"{path}: rows are not in time order; sorted")
-        self._rows[stream] = (times[order], [values[i] for i in order])
+        self._rows[stream] = (times[order], values, order)
         info = TopicInfo(rel, "csv rows", len(table))
         self.topics.append(info)
         self.resolved[stream] = info
@@ -299,7 +301,7 @@ class ReleasedSource:
         ts: list[int] = []
         for files in self._files.values():
             ts += [files[0][0], files[-1][0]]
-        for times, _ in self._rows.values():
+        for times, _, _ in self._rows.values():
             if len(times):
                 ts += [int(times[0]), int(times[-1])]
         return (min(ts), max(ts)) if ts else (0, 0)
@@ -343,11 +345,11 @@ class ReleasedSource:
                         _bind(_load_image_encoded, p) if image else None,
                     )
             return
-        times, values = self._rows[stream]
+        times, values, order = self._rows[stream]
         topic = self.resolved[stream].topic
-        for t, v in zip(times.tolist(), values, strict=True):
-            if lo <= t < hi:
-                yield Sample(stream, int(t), topic, _const(v))
+        a, b = np.searchsorted(times, [lo, hi])  # the window [lo, hi) of the sorted stamps
+        for t, row in zip(times[a:b].tolist(), order[a:b].tolist(), strict=True):
+            yield Sample(stream, int(t), topic, _const(values.at(row)))
 
 
 def _bind(fn: Callable[[Path], Any], p: Path) -> Callable[[], Any]:

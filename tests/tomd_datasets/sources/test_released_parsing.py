@@ -197,3 +197,21 @@ def test_discover_and_unique_names(tmp_path):
         check_unique_names(specs)
     with pytest.raises(SourceNotFoundError, match="holds no bag"):
         discover_sources([tmp_path / "bags" / ".." / "TOMD" / seq.name / "Images"])
+
+
+def test_csv_window_is_half_open_on_the_sorted_stamps(tmp_path):
+    # rows out of order; the window [0.1 s, 0.3 s) takes the rows stamped 0.1
+    # and 0.2 s with their own values, and neither 0.0 s nor 0.3 s
+    d = _seq(tmp_path)
+    (d / "Lux" / "illuminance.csv").write_text(
+        "timestamp,lux\n1718359200.3,4\n1718359200.1,2\n1718359200.0,1\n1718359200.2,3\n"
+    )
+    t0 = 1718359200000000000
+    with ReleasedSource(d) as src:
+        got = [
+            (s.timestamp_ns - t0, s.value())
+            for s in src.samples([Stream.LUX], start_ns=t0 + 100_000_000, stop_ns=t0 + 300_000_000)
+        ]
+        everything = [s.value() for s in src.samples([Stream.LUX])]
+    assert got == [(100_000_000, 2.0), (200_000_000, 3.0)]
+    assert everything == [1.0, 2.0, 3.0, 4.0]
