@@ -22,11 +22,12 @@ files together before a row group is written.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
 import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -222,14 +223,14 @@ class _Piece:
 
     def flush(self) -> None:
         """Write the buffered rows as one row group."""
-        import pyarrow as pa
+        from tomd_datasets.dataset._arrow import table_from_rows
 
         if not self.rows:
             return
         if self.writer is None:
             self._open()
         assert self.current is not None
-        table = pa.Table.from_pylist(self.rows, schema=self.writer.schema)
+        table = table_from_rows(self.rows, self.writer.schema)
         self.writer.write_table(table, row_group_size=len(self.rows))
         self.current.rows += len(self.rows)
         self.current.num_bytes += self.buffered
@@ -352,6 +353,26 @@ def _record(spec: ShardSpec, rep: ShardReport, pieces: list[Piece]) -> ShardReco
     )
 
 
+@contextlib.contextmanager
+def _one_opencv_thread() -> Iterator[None]:
+    """OpenCV on one thread while a shard is built (its previous setting after).
+
+    A conversion runs in parallel by shard (``--num-proc``, Ray, a scheduler's
+    ``--shard``), one per core; OpenCV's own threads inside each shard would
+    only contend with the others. Alone (``--num-proc 1``) they cost CPU time
+    too: on 2 cores a full-size shard took 7–13 % more CPU-seconds for 4–10 %
+    less wall time.
+    """
+    import cv2
+
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(before)
+
+
 def run_shard(
     spec: ShardSpec, work: str | Path, tick: Callable[[int], None] | None = None
 ) -> ShardRun:
@@ -376,7 +397,8 @@ def run_shard(
     rep = ShardReport(spec.index, spec.sequence, FrameReport(spec.sequence))
     rows = _Rows(spec, tmp, schema.arrow_schema())
     try:
-        pieces = _build(spec, rep, rows, tick)
+        with _one_opencv_thread():
+            pieces = _build(spec, rep, rows, tick)
         for piece in pieces:
             dst = work / piece.path
             dst.parent.mkdir(parents=True, exist_ok=True)
