@@ -31,6 +31,7 @@ summary of how lux spreads within each level (:func:`lux_quantiles`,
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -141,12 +142,17 @@ def _colour_bits(
     return bits
 
 
+@functools.lru_cache(maxsize=64)
 def _near_lut(colours: tuple[tuple[int, int, int], ...], ch: int, tol: int) -> UInt8Array:
-    """Value → bit ``k`` set where the value is within ``tol`` of channel ``ch`` of colour ``k``."""
+    """Value → bit ``k`` set where the value is within ``tol`` of channel ``ch`` of colour ``k``.
+
+    Cached: the same few tables serve every mask (callers only read them).
+    """
     values = np.arange(256)
     lut = np.zeros(256, dtype=np.uint8)
     for k, colour in enumerate(colours):
         lut |= (np.abs(values - colour[ch]) <= tol).astype(np.uint8) << k
+    lut.flags.writeable = False  # shared by every caller
     return lut
 
 
@@ -320,10 +326,11 @@ def load_mask(
         raw = np.fromfile(p, dtype=np.uint8)  # also works for non-ASCII paths
     except OSError as err:
         raise AnnotationError(f"{p}: cannot read mask ({err.strerror or err})") from err
-    from tomd_datasets._png import SIGNATURE, decode_png
+    from tomd_datasets._png import decode_png
 
-    # the common 8-bit PNGs several times faster than OpenCV, to its pixels (RGB order)
-    fast = decode_png(raw.data) if raw[:8].tobytes() == SIGNATURE else None
+    # the common 8-bit PNGs several times faster than OpenCV, to its pixels (RGB
+    # order); None for anything else (a JPEG, another PNG form, damage): OpenCV's
+    fast = decode_png(raw.data)
     if fast is not None:
         return decode_mask(fast, expected_size=expected_size, source=str(p), tolerance=tolerance)
     img = cv2.imdecode(raw, cv2.IMREAD_UNCHANGED) if raw.size else None

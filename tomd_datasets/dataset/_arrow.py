@@ -63,7 +63,8 @@ def _array(values: list[Any], t: pa.DataType, name: str) -> pa.Array:
         ]
         return pa.Array.from_buffers(t, n, [validity], null_count=nulls, children=children)
     if pa.types.is_string(t) or pa.types.is_binary(t):
-        data = [_bytes(v, t, name) for v in values]
+        text = pa.types.is_string(t)
+        data = [_bytes(v, text, name) for v in values]
         offsets = np.zeros(n + 1, np.int64)
         np.cumsum(np.fromiter(map(len, data), np.int64, n), out=offsets[1:])
         if offsets[-1] > _MAX_OFFSET:
@@ -90,12 +91,14 @@ def _array(values: list[Any], t: pa.DataType, name: str) -> pa.Array:
 _REAL = (int, float, np.integer, np.floating)
 
 
-def _bytes(v: Any, t: pa.DataType, name: str) -> bytes | memoryview:
-    """A string / binary cell as bytes (``b""`` for a null; its validity bit says null)."""
+def _bytes(v: Any, text: bool, name: str) -> bytes | memoryview:
+    """A string (``text``) or binary cell as bytes (``b""`` for a null, which its bit marks)."""
     if v is None:
         return b""
-    if isinstance(v, str) and t == "string":
+    if text and isinstance(v, str):
         return v.encode()
-    if isinstance(v, (bytes, bytearray, memoryview)) and t == "binary":
+    if not text and isinstance(v, (bytes, bytearray, memoryview)):
         return v if isinstance(v, bytes) else memoryview(v).cast("B")
-    raise TypeError(f"column {name}: {type(v).__name__} value in a {t} column")
+    raise TypeError(
+        f"column {name}: {type(v).__name__} value in a {'string' if text else 'binary'} column"
+    )
