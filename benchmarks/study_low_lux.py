@@ -522,6 +522,7 @@ def main() -> int:
                 seed=seed,
                 num_workers=args.workers,
                 progress=False,
+                val_split=None,  # the study scores the last model, as its results were made
             )
         )
         sizes = data["protocols"][protocol]["split_sizes"]

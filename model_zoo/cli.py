@@ -15,7 +15,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from model_zoo import demo
 from model_zoo.errors import require_models_extra
@@ -23,6 +23,9 @@ from tomd_datasets import cli as data_cli
 from tomd_datasets.cliargs import add_recording_args, size, topic_map
 from tomd_datasets.errors import ConfigError
 from tomd_datasets.illumination import LOW_MAX_LUX, MEDIUM_MAX_LUX
+
+if TYPE_CHECKING:
+    from model_zoo.benchmark.train import TrainResult
 
 __all__ = ["add_parsers", "build_parser", "main"]
 
@@ -59,8 +62,13 @@ def _train_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         "fetched through the Hugging Face Hub once, then from its cache), plus a poly "
         "schedule, weight decay 1e-4, horizontal flips and a brightness gain; mixed "
         "precision on CUDA. "
+        "Scores the validation split while it trains (the metric of `tomd evaluate`: pooled "
+        "IoU per illumination level and overall, and the loss) and keeps the best model. "
         "Writes OUT/checkpoints/last.pt (each epoch and every --checkpoint-every steps), "
-        "OUT/model (save_pretrained: config.json + model.safetensors) and OUT/train_log.json. "
+        "OUT/model (save_pretrained: config.json + model.safetensors + training.json, which "
+        "names the step: the best by validation IoU, else the last model), OUT/model_last, "
+        "OUT/train_log.json (the curves, the best step), OUT/curves.png and TensorBoard events "
+        "in OUT/tensorboard/ (`tensorboard --logdir OUT`). "
         "Several GPUs: run the same command under `torchrun --nproc_per_node N` "
         "(DistributedDataParallel; --batch-size is the global batch).",
     )
@@ -109,8 +117,51 @@ def _train_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         "ignored, every other tensor must fit); implies --pretrained-backbone",
     )
     _train_recipe_args(p)
+    _train_val_args(p)
     _train_run_args(p)
     p.set_defaults(func=_cmd_train)
+
+
+def _val_split_arg(text: str) -> str | None:
+    return None if text.lower() == "none" else text
+
+
+def _train_val_args(p: argparse.ArgumentParser) -> None:
+    """Validation while ``tomd train`` trains, the best model, early stopping, TensorBoard."""
+    g = p.add_argument_group("validation")
+    g.add_argument(
+        "--val-split",
+        type=_val_split_arg,
+        default="auto",
+        metavar="NAME",
+        help="split scored while training, with the metric of `tomd evaluate` (pooled IoU per "
+        "illumination level and overall, and the mean loss); OUT/model is the best model by "
+        "overall IoU. Default: validation when the dataset config has it; none: no validation "
+        "(OUT/model is then the last model)",
+    )
+    g.add_argument(
+        "--val-every",
+        type=int,
+        metavar="N",
+        help="validate every N optimiser steps, and at the last step (default: each epoch end)",
+    )
+    g.add_argument(
+        "--val-limit",
+        type=int,
+        metavar="N",
+        help="score only the first N validation frames (smoke tests, speed)",
+    )
+    g.add_argument(
+        "--patience",
+        type=int,
+        metavar="K",
+        help="stop once K evaluations in a row bring no better overall IoU (default: never)",
+    )
+    g.add_argument(
+        "--no-tensorboard",
+        action="store_true",
+        help="write no TensorBoard events (and no line saying tensorboard is missing)",
+    )
 
 
 def _train_recipe_args(p: argparse.ArgumentParser) -> None:
@@ -187,15 +238,35 @@ def _cmd_train(args: argparse.Namespace) -> int:
         resume=args.resume,
         limit=args.limit,
         progress=not args.quiet,
+        val_split=args.val_split,
+        val_every=args.val_every,
+        val_limit=args.val_limit,
+        patience=args.patience,
+        tensorboard=not args.no_tensorboard,
     )
     result = train(cfg)
     if result.model_dir is not None:
-        last = f"{result.losses[-1]:.4f}" if result.losses else "-"
-        print(
-            f"{args.model}: {result.steps} steps, last loss {last}, {result.seconds:.0f} s; "
-            f"model in {result.model_dir}"
-        )
+        print(_train_summary(args.model, result))
     return 0
+
+
+def _train_summary(model: str, result: TrainResult) -> str:
+    """The lines ``tomd train`` ends with: steps, loss, where the model is, the best step."""
+    from model_zoo.benchmark._validation import format_iou  # heavy: torch (as train)
+
+    last = f"{result.losses[-1]:.4f}" if result.losses else "-"
+    stopped = " (stopped early: no better validation IoU)" if result.stopped_early else ""
+    lines = [
+        f"{model}: {result.steps} steps{stopped}, last loss {last}, {result.seconds:.0f} s; "
+        f"model in {result.model_dir}"
+    ]
+    if result.best_step is not None:
+        best = next(e for e in result.validation if e["step"] == result.best_step)
+        lines.append(
+            f"  best: step {result.best_step} of {result.steps}, validation IoU % "
+            f"{format_iou(best['iou'])} (last model in {result.last_dir})"
+        )
+    return "\n".join(lines)
 
 
 # -- evaluate ---------------------------------------------------------------------------------

@@ -22,8 +22,9 @@ __all__ = [
     "save_checkpoint",
 ]
 
-#: Bumped when the content of ``last.pt`` changes meaning (2: scheduler, scaler, backbone init).
-CHECKPOINT_VERSION = 2
+#: Bumped when the content of ``last.pt`` changes meaning (2: scheduler, scaler, backbone init;
+#: 3: the validation history, best step and best IoU).
+CHECKPOINT_VERSION = 3
 
 #: Settings that must match between a checkpoint and the run resuming it.
 _RESUME_KEYS = (
@@ -43,6 +44,9 @@ _RESUME_KEYS = (
     "poly_power",
     "pretrained_backbone",
     "backbone_weights",
+    # the best IoU so far compares across evaluations of the same frames only
+    "val_split",
+    "val_limit",
 )
 
 
@@ -77,7 +81,8 @@ def load_checkpoint(path: Path, cfg: TrainConfig) -> dict[str, Any]:
     if payload.get("version") != CHECKPOINT_VERSION:
         raise CheckpointError(
             f"{path}: checkpoint version {payload.get('version')!r}, "
-            f"this release writes {CHECKPOINT_VERSION}"
+            f"this release writes {CHECKPOINT_VERSION}; start the run afresh (without --resume) "
+            "or resume it with the release that wrote it"
         )
     saved = payload.get("config", {})
     mine = cfg.to_json()

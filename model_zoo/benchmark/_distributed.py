@@ -8,6 +8,7 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any, TypeVar
 
 import torch
 import torch.distributed as tdist
@@ -15,7 +16,9 @@ from torch import Tensor
 
 from ._errors import TrainingError
 
-__all__ = ["DistEnv", "barrier", "init_process_group", "mean_over_ranks"]
+__all__ = ["DistEnv", "barrier", "broadcast_from_main", "init_process_group", "mean_over_ranks"]
+
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -85,3 +88,16 @@ def mean_over_ranks(value: Tensor, dist: DistEnv) -> Tensor:
         return value
     tdist.all_reduce(value)
     return value / dist.world_size
+
+
+def broadcast_from_main(obj: T, dist: DistEnv) -> T:
+    """Rank 0's ``obj`` on every rank (``obj`` itself without a process group).
+
+    The other ranks block until rank 0 sends it (under the process group's
+    timeout: 30 minutes by default).
+    """
+    if not dist.distributed:
+        return obj
+    box: list[Any] = [obj]
+    tdist.broadcast_object_list(box, src=0)
+    return box[0]  # type: ignore[no-any-return]

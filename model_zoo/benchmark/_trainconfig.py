@@ -9,13 +9,16 @@ import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Final, Literal, TypedDict
 
 import model_zoo
 
 from ._errors import TrainingError
 
-__all__ = ["TrainConfig", "TrainResult"]
+__all__ = ["AUTO_VAL_SPLIT", "TrainConfig", "TrainResult", "ValEntry"]
+
+#: ``TrainConfig.val_split``'s default: ``validation`` where the dataset config has it, else none.
+AUTO_VAL_SPLIT: Final = "auto"
 
 
 @dataclass(frozen=True)
@@ -77,7 +80,18 @@ class TrainConfig:
         checkpoint_every: also checkpoint every N steps (0: at each epoch end only).
         resume: continue from ``OUT/checkpoints/last.pt``.
         limit: use only the first N frames of the split (smoke tests).
-        progress: show a progress bar with the loss (rank 0).
+        progress: show a progress bar with the loss (rank 0), and a line per validation.
+        val_split: split scored while training (:mod:`._validation`: the metric of
+            ``tomd evaluate``); ``"auto"`` (:data:`AUTO_VAL_SPLIT`): ``validation``
+            where the dataset config has such a split, else none; ``None``: no
+            validation (``OUT/model`` is then the last model).
+        val_every: validate every N optimiser steps (and at the last step);
+            ``None``: at the end of every epoch.
+        val_limit: score only the first N frames of ``val_split`` (smoke tests, speed).
+        patience: stop after this many evaluations in a row that do not beat the
+            best validation IoU (overall); ``None``: never stop early.
+        tensorboard: write TensorBoard events to ``OUT/tensorboard/`` (rank 0;
+            skipped, with one line saying so, when ``tensorboard`` is not installed).
     """
 
     model: str
@@ -111,6 +125,11 @@ class TrainConfig:
     resume: bool = False
     limit: int | None = None
     progress: bool = True
+    val_split: str | None = AUTO_VAL_SPLIT
+    val_every: int | None = None
+    val_limit: int | None = None
+    patience: int | None = None
+    tensorboard: bool = True
 
     def validated(self) -> TrainConfig:
         """``self`` if every setting makes sense.
@@ -164,11 +183,33 @@ class TrainConfig:
                 self.backbone_weights is None or self.pretrained_backbone is not False,
                 "backbone weights given but the pretrained backbone is switched off",
             ),
+            *self._validation_checks(),
         ]
         for ok, why in checks:
             if not ok:
                 raise TrainingError(why)
         return self
+
+    def _validation_checks(self) -> list[tuple[bool, str]]:
+        return [
+            (self.val_split != "", "val split must name a split (or be none)"),
+            (
+                self.val_every is None or self.val_every >= 1,
+                f"val every must be at least 1 optimiser step, got {self.val_every}",
+            ),
+            (
+                self.val_limit is None or self.val_limit >= 1,
+                f"val limit must be at least 1 frame, got {self.val_limit}",
+            ),
+            (
+                self.patience is None or self.patience >= 1,
+                f"patience must be at least 1 evaluation, got {self.patience}",
+            ),
+            (
+                self.patience is None or self.val_split is not None,
+                "patience needs validation, but the validation split is off (--val-split none)",
+            ),
+        ]
 
     def to_json(self) -> dict[str, Any]:
         """JSON-able form (the log and the checkpoint record it)."""
@@ -198,18 +239,46 @@ class TrainConfig:
         return not self.tiny and model_zoo.get_model_spec(self.model).family == "dmf"
 
 
+class ValEntry(TypedDict):
+    """One validation of a run (``train_log.json``'s ``validation`` list).
+
+    ``loss``: mean cross-entropy per labelled pixel at the stored mask resolution
+    (nats; ``None`` when no pixel is labelled). ``iou``: pooled IoU of the
+    traversable class (a fraction) per illumination level and ``overall``,
+    ``None`` where undefined or where a level has no frames. ``frames``: frames
+    scored per level and ``overall``.
+    """
+
+    step: int
+    loss: float | None
+    iou: dict[str, float | None]
+    frames: dict[str, int]
+
+
 @dataclass
 class TrainResult:
     """What :func:`train` returns.
 
     Attributes:
-        model: the trained model (unwrapped from DDP), in eval mode, on its device.
+        model: the model (unwrapped from DDP), in eval mode, on its device: the
+            best one by validation IoU, loaded back from ``OUT/model``, when
+            validation ran on rank 0; otherwise (no validation, or ranks other
+            than 0) the last one.
         losses: training loss of every step run so far (a resumed run includes
             the steps before the checkpoint), mean over ranks.
         steps: optimiser steps done in total.
         out: the run folder; ``model_dir`` holds ``save_pretrained`` output
-            (``None`` on ranks other than 0).
+            (``None`` on ranks other than 0): the best model with validation,
+            else the last one.
         seconds: wall time of this invocation.
+        best_step: the step ``model_dir``'s weights come from with validation
+            (``None`` without, or while no evaluation had an IoU).
+        best_iou: their overall validation IoU (a fraction).
+        validation: every evaluation of the run, in step order (a resumed run's
+            include those before the checkpoint).
+        stopped_early: ``patience`` ended the run before its last step.
+        last_dir: ``OUT/model_last``, the last model, when validation chose
+            ``model_dir`` (``None`` otherwise).
     """
 
     model: Any
@@ -218,3 +287,8 @@ class TrainResult:
     out: Path
     model_dir: Path | None
     seconds: float
+    best_step: int | None = None
+    best_iou: float | None = None
+    validation: list[ValEntry] = field(default_factory=list)
+    stopped_early: bool = False
+    last_dir: Path | None = None

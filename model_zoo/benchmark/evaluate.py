@@ -126,12 +126,18 @@ def _open(
     keys: Sequence[str],
     input_size: tuple[int, int] | None,
     limit: int | None,
+    *,
+    cache_resized: bool = False,
 ) -> _EvalFrames:
-
+    """The split's frames; ``cache_resized``: model inputs from the copy stored at ``input_size``
+    (as ``tomd train`` reads them; the tensors are the same)."""
     native = load(data, config, split=split, modalities=())
     view = None
     if keys:
-        view = load(data, config, split=split, size=input_size, modalities=tuple(keys))
+        copy = cache_resized and input_size is not None
+        view = load(
+            data, config, split=split, size=input_size, modalities=tuple(keys), cache_resized=copy
+        )
     if limit is not None:
         native = native.select(range(min(limit, len(native))))
         if view is not None:

@@ -13,6 +13,9 @@
   through the ZED X camera model (exposure, gain, noise, ISP, blur, glare).
 * :func:`camera_snr`: the camera model's image SNR against lux (grey card), as
   recorded (after the ISP's denoising) and as the sensor gives it.
+* :func:`training_curves`: a ``tomd train`` run's curves (``train_log.json``):
+  training loss (raw and smoothed) and validation loss; validation IoU per
+  illumination level and overall; the best step marked.
 
 matplotlib is imported when a function is called, never at import time.
 
@@ -22,6 +25,7 @@ install hint) or the inputs have the wrong shape (or name).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -48,6 +52,7 @@ __all__ = [
     "lux_over_time",
     "overlay_masks",
     "prediction_overlays",
+    "training_curves",
 ]
 
 #: Ground truth colour (the paper's figures draw it green).
@@ -342,4 +347,100 @@ def camera_snr(
     ax.set_ylabel("image SNR (dB), 18 % grey card")
     ax.legend(fontsize=8)
     ax.grid(True, which="both", alpha=0.3)
+    return _save(fig, path)
+
+
+#: Colours of the validation IoU curves (low, medium, high: dark to light; overall black).
+_LEVEL_COLOURS: Mapping[str, str] = {
+    "low": "#0072B2",
+    "medium": "#009E73",
+    "high": "#E69F00",
+    "overall": "#000000",
+}
+
+
+def _smoothed(values: npt.NDArray[np.float64], weight: float) -> npt.NDArray[np.float64]:
+    """TensorBoard's smoothing: an exponential moving average, debiased at the start."""
+    out = np.empty_like(values)
+    avg = 0.0
+    for i, v in enumerate(values):
+        avg = weight * avg + (1 - weight) * v
+        out[i] = avg / (1 - weight ** (i + 1))
+    return out
+
+
+def _val_series(records: Sequence[Mapping[str, Any]], key: str, level: str | None) -> list[float]:
+    """One value per validation (NaN where undefined); ``level``: ``iou``'s key, else ``key``."""
+    out: list[float] = []
+    for e in records:
+        try:
+            v = e[key] if level is None else e[key][level]
+        except (KeyError, TypeError) as err:
+            raise BenchmarkError(f"a validation record has no {key} {level or ''}: {err}") from err
+        out.append(math.nan if v is None else float(v))
+    return out
+
+
+def training_curves(
+    path: str | Path,
+    losses: Sequence[float],
+    validation: Sequence[Mapping[str, Any]] = (),
+    *,
+    best_step: int | None = None,
+    smoothing: float = 0.9,
+) -> Path:
+    """A training run's curves as a PNG: loss on the left, validation IoU (%) on the right.
+
+    Steps count optimiser steps from 1. Left: the training loss of every step
+    (faint) and smoothed (:func:`_smoothed`, TensorBoard's moving average), the
+    validation loss at each evaluation. Right: the validation IoU per
+    illumination level and overall. ``best_step`` is marked on both.
+
+    Args:
+        path: the ``.png`` to write.
+        losses: training loss (nats) per step (``train_log.json``'s ``losses``).
+        validation: ``train_log.json``'s ``validation`` records (``step``,
+            ``loss``, ``iou`` per level and ``overall`` as fractions, ``None``
+            where undefined).
+        best_step: the step the kept model comes from.
+        smoothing: weight of the moving average, in [0, 1).
+
+    Raises:
+        BenchmarkError: matplotlib missing, a malformed record, a bad ``smoothing``.
+    """
+    if not 0 <= smoothing < 1:
+        raise BenchmarkError(f"smoothing must be in [0, 1), got {smoothing}")
+    loss = np.asarray(losses, np.float64).reshape(-1)
+    steps = [int(v) for v in _val_series(validation, "step", None)]
+    plt = _plt()
+    fig, (ax_loss, ax_iou) = plt.subplots(1, 2, figsize=(11, 3.8))
+    x = np.arange(1, len(loss) + 1)
+    ax_loss.plot(x, loss, color="#0072B2", alpha=0.25, lw=0.8, label="training loss")
+    if len(loss):
+        smooth = _smoothed(loss, smoothing)
+        ax_loss.plot(x, smooth, color="#0072B2", lw=1.6, label="training loss (smoothed)")
+    if steps:
+        vloss = _val_series(validation, "loss", None)
+        ax_loss.plot(steps, vloss, "o-", color="#D55E00", ms=3, lw=1.4, label="validation loss")
+    top = 5.0  # per cent: a flat curve at 0 still gets an axis
+    for level, colour in _LEVEL_COLOURS.items():
+        iou = [100 * v for v in _val_series(validation, "iou", level)]
+        wide = 2.0 if level == "overall" else 1.2
+        ax_iou.plot(steps, iou, "o-", color=colour, ms=3, lw=wide, label=level)
+        top = max([top, *(1.08 * v for v in iou if math.isfinite(v))])
+    ax_iou.set_ylim(0, min(top, 105.0))
+    for ax in (ax_loss, ax_iou):
+        if best_step is not None:
+            ax.axvline(best_step, color="#CC79A7", ls="--", lw=1.2, label=f"best: step {best_step}")
+        ax.set_xlabel("optimiser step")
+        ax.grid(True, alpha=0.3)
+    ax_loss.set_ylabel("cross-entropy (nats / pixel)")
+    ax_loss.set_title("Loss", fontsize=9)
+    ax_iou.set_ylabel("validation IoU (%)")
+    ax_iou.set_title("Validation IoU per illumination level (pooled pixels)", fontsize=9)
+    if not steps:
+        ax_iou.text(0.5, 0.5, "no validation", ha="center", va="center", transform=ax_iou.transAxes)
+    for ax in (ax_loss, ax_iou):
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
     return _save(fig, path)

@@ -14,9 +14,13 @@ Layout of a run folder ``OUT``::
 
     OUT/checkpoints/last.pt     model, optimiser, lr scheduler, grad scaler, step
                                 (written atomically, rank 0)
-    OUT/model/                  config.json + model.safetensors (save_pretrained), at the end
+    OUT/model/                  config.json + model.safetensors (save_pretrained) + training.json:
+                                the best model by validation IoU (written at each new
+                                best), else the last one, at the end
+    OUT/model_last/             the last model, at the end (with validation)
     OUT/train_log.json          settings, backbone initialisation, precision, per-step
-                                loss and learning rate, wall time
+                                loss and learning rate, validations, best step, wall time
+    OUT/curves.png, OUT/tensorboard/   the curves (see model_zoo.benchmark._validation)
 
 Resuming (``resume=True``) reloads ``last.pt`` and continues at the next step with
 the same data order and augmentation: both are a function of (seed, epoch, frame),
@@ -63,6 +67,7 @@ from ._checkpoint import (
 from ._distributed import DistEnv, barrier, init_process_group, mean_over_ranks
 from ._errors import CheckpointError, TrainingError
 from ._trainconfig import TrainConfig, TrainResult
+from ._validation import ValHistory, Watch, log_fields, resolve_validation
 from .metrics import IGNORE_INDEX
 
 __all__ = [
@@ -289,7 +294,7 @@ def train(
         CheckpointError: ``resume`` without a checkpoint, or one from another run.
         ModelError: the model cannot be built; DatasetError: the data cannot be read.
     """
-    cfg = cfg.validated()
+    cfg = resolve_validation(cfg.validated())
     started = time.perf_counter()
     dist = DistEnv.from_env()
     device = _device(cfg, dist)
@@ -321,6 +326,7 @@ class _Run:
     step: int = 0
     losses: list[float] = field(default_factory=list)
     lrs: list[float] = field(default_factory=list)
+    history: ValHistory = field(default_factory=ValHistory)
 
     def payload(self, cfg: TrainConfig) -> dict[str, Any]:
         """The content of ``last.pt`` (see :data:`CHECKPOINT_VERSION`)."""
@@ -335,6 +341,7 @@ class _Run:
             "backbone_init": getattr(self.model, "backbone_init", None),
             "losses": self.losses,
             "lrs": self.lrs,
+            **self.history.payload(),
         }
 
     def restore(self, payload: dict[str, Any], total: int, path: Path) -> None:
@@ -354,6 +361,7 @@ class _Run:
         self.step = int(payload["step"])
         self.losses = [float(x) for x in payload["losses"]]
         self.lrs = [float(x) for x in payload["lrs"]]
+        self.history = ValHistory.from_payload(payload)
         if self.step > total:
             raise CheckpointError(
                 f"{path}: checkpoint is at step {self.step}, past the {total} asked"
@@ -465,8 +473,11 @@ def _loop(
     cfg: TrainConfig,
     dist: DistEnv,
     on_step: Callable[[int, float], None] | None,
+    watch: Watch,
 ) -> None:
     """Train on every batch of ``loader``, checkpointing at epoch ends (and as asked)."""
+    if watch.stopped(run.history):  # resumed after patience had stopped it
+        return
     bar = tqdm(
         total=plan.total,
         initial=run.step,
@@ -481,13 +492,17 @@ def _loop(
             loss_value = _step(net, batch, run, precision, device, cfg, dist)
             bar.update(1)
             bar.set_postfix(loss=f"{loss_value:.4f}", lr=f"{run.lrs[-1]:.2g}")
+            stop = watch.after_step(run)  # validation first: the checkpoint then holds it
             every = cfg.checkpoint_every and run.step % cfg.checkpoint_every == 0
             if every or run.step % plan.steps_per_epoch == 0:
                 _checkpoint(run, cfg, dist)
             if on_step is not None:
                 on_step(run.step, loss_value)
+            if stop:
+                break
     finally:
         bar.close()
+        watch.close()
 
 
 def _checkpoint(run: _Run, cfg: TrainConfig, dist: DistEnv) -> None:
@@ -518,6 +533,7 @@ def _write_log(
         "frames": frames,
         "losses": run.losses,
         "lrs": run.lrs,
+        **log_fields(run.history, run.step < plan.total),
         "seconds": time.perf_counter() - started,
     }
     (cfg.out / "train_log.json").write_text(json.dumps(log, indent=1), encoding="utf-8")
@@ -563,19 +579,10 @@ def _train(
         num_workers=cfg.num_workers,
         pin_memory=device.type == "cuda",
     )
-    _loop(net, loader, run, plan, precision, device, cfg, dist, on_step)
+    watch = Watch(cfg, dist, device, spec.inputs, plan, start=run.step)
+    _loop(net, loader, run, plan, precision, device, cfg, dist, on_step, watch)
     _checkpoint(run, cfg, dist)
-    model.eval()
-    model_dir: Path | None = None
+    result = watch.finish(run, started)  # OUT/model, OUT/model_last
     if dist.is_main:
-        model_dir = cfg.out / "model"
-        model.save_pretrained(model_dir)  # type: ignore[operator]
         _write_log(run, cfg, dist, device, precision, plan, len(frames), started)
-    return TrainResult(
-        model=model,
-        losses=run.losses,
-        steps=run.step,
-        out=cfg.out,
-        model_dir=model_dir,
-        seconds=time.perf_counter() - started,
-    )
+    return result

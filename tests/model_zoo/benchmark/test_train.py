@@ -35,6 +35,7 @@ def _cfg(repo, out, **over):
         progress=False,
         gain=None,
         hflip=False,
+        val_split=None,  # the validation tests below switch it on
     )
     base.update(over)
     return TrainConfig(**base)
@@ -356,3 +357,289 @@ def test_crop_max_ratio_redraws_crops_of_one_class():
     plain, balanced = trail_share(None), trail_share(0.75)
     assert sum(s > 0 for s in plain) < 12  # most plain crops miss the corner
     assert sum(0.25 <= s <= 0.75 for s in balanced) > 3 * sum(0.25 <= s <= 0.75 for s in plain)
+
+
+# -- validation while training ------------------------------------------------------------
+
+#: One backbone: half the cost of MODEL for the validation tests.
+SMALL = "dmf_none_rgb_rgb"
+
+
+def _val_cfg(repo, out, **over):
+    base = dict(model=SMALL, limit=4, lr=0.05, schedule="constant", val_split="auto", val_every=1)
+    base.update(over)
+    return _cfg(repo, out, **base)
+
+
+def _state(folder):
+    import model_zoo
+
+    return model_zoo.from_pretrained(folder).state_dict()
+
+
+def _same_weights(a, b):
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def _first_argmax(entries):
+    scored = [e for e in entries if e["iou"]["overall"] is not None]
+    best = max(e["iou"]["overall"] for e in scored)
+    return next(e["step"] for e in scored if e["iou"]["overall"] == best)
+
+
+def _scored_like_evaluate(folder, repo):
+    # `tomd evaluate --weights folder --split validation --size 32x18`, batched as training is
+    import model_zoo
+    from model_zoo.benchmark import evaluate_model
+
+    model = model_zoo.from_pretrained(folder)
+    res = evaluate_model(
+        model, repo, split="validation", input_size=(32, 18), batch_size=4, progress=False
+    )
+    by = res["by_illumination"]
+    iou = {k: by[k]["iou"] if k in by else None for k in ("low", "medium", "high")}
+    frames = {k: by[k]["frames"] if k in by else 0 for k in ("low", "medium", "high")}
+    iou["overall"], frames["overall"] = res["overall"]["iou"], res["overall"]["frames"]
+    return model, iou, frames
+
+
+def _mean_val_loss(model, repo):
+    # cross-entropy per labelled pixel of the logits upsampled to the stored masks, from scratch
+    import torch.nn.functional as F
+
+    from tomd_datasets.dataset import load
+
+    native = load(repo, "annotated", split="validation", modalities=())
+    view = load(repo, "annotated", split="validation", size=(32, 18), modalities=("rgb",))
+    total, pixels = 0.0, 0
+    with torch.inference_mode():
+        for i in range(len(native)):
+            mask = native[i]["mask"].long()[None]
+            logits = model.eval()({"rgb": view[i]["rgb"][None]})
+            up = F.interpolate(logits, size=mask.shape[-2:], mode="bilinear", align_corners=False)
+            total += float(F.cross_entropy(up, mask, ignore_index=-100, reduction="sum"))
+            pixels += int((mask != -100).sum())
+    return total / pixels
+
+
+def test_validation_curves_and_the_best_model(tiny_repo, tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    out = tmp_path / "run"
+    res = train(_val_cfg(tiny_repo, out, max_steps=3))
+    log = json.loads((out / "train_log.json").read_text())
+    assert log["config"]["val_split"] == "validation"  # "auto" resolved
+    entries = log["validation"]
+    assert [e["step"] for e in entries] == [1, 2, 3]
+    assert entries == res.validation
+    # the best step is the (first) argmax of the logged curve, everywhere it is recorded
+    best = _first_argmax(entries)
+    assert log["best_step"] == res.best_step == best
+    assert log["best_iou"] == res.best_iou == entries[best - 1]["iou"]["overall"]
+    assert log["stopped_early"] is False
+    assert not res.stopped_early
+    assert json.loads((out / "model" / "training.json").read_text())["step"] == best
+    assert json.loads((out / "model_last" / "training.json").read_text())["step"] == 3
+    assert (res.model_dir, res.last_dir) == (out / "model", out / "model_last")
+    # the logged figures are `tomd evaluate`'s on the saved weights: best and last
+    model, iou, frames = _scored_like_evaluate(out / "model", tiny_repo)
+    assert iou == entries[best - 1]["iou"]
+    assert frames == entries[best - 1]["frames"]
+    assert sum(frames[k] for k in ("low", "medium", "high")) == frames["overall"] == 9
+    last, iou, frames = _scored_like_evaluate(out / "model_last", tiny_repo)
+    assert iou == entries[-1]["iou"]
+    assert frames == entries[-1]["frames"]
+    assert entries[-1]["loss"] == pytest.approx(_mean_val_loss(last, tiny_repo), rel=1e-5)
+    # TrainResult.model is OUT/model; OUT/model_last differs from it unless the best is last
+    assert _same_weights(res.model.state_dict(), model.state_dict())
+    assert _same_weights(model.state_dict(), last.state_dict()) == (best == 3)
+    # TensorBoard holds the same curves
+    acc = EventAccumulator(str(out / "tensorboard"))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    levels = ("low", "medium", "high", "overall")
+    assert {"train/loss", "train/lr", "val/loss", *(f"val/iou_{k}" for k in levels)} <= tags
+    loss = acc.Scalars("train/loss")
+    assert [e.step for e in loss] == [1, 2, 3]
+    assert [e.value for e in loss] == pytest.approx(res.losses, rel=1e-6)
+    assert [e.value for e in acc.Scalars("train/lr")] == pytest.approx([0.05] * 3)
+    val = acc.Scalars("val/iou_overall")
+    assert [(e.step, e.value) for e in val] == [
+        (e["step"], pytest.approx(e["iou"]["overall"], abs=1e-7)) for e in entries
+    ]
+    assert [e.value for e in acc.Scalars("val/loss")] == pytest.approx(
+        [e["loss"] for e in entries], rel=1e-6
+    )
+    # the picture
+    png = (out / "curves.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    import cv2
+    import numpy as np
+
+    img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    assert img is not None
+    assert img.shape[1] > img.shape[0] > 100
+
+
+def _stop_step(entries, patience):
+    best, stale = None, 0
+    for e in entries:
+        iou = e["iou"]["overall"]
+        if iou is not None and (best is None or iou > best):
+            best, stale = iou, 0
+        else:
+            stale += 1
+        if stale >= patience:
+            return e["step"]
+    return None
+
+
+def test_patience_stops_early_and_resume_keeps_the_history(tiny_repo, tmp_path):
+    # three validation frames per step; once two evaluations in a row bring no better
+    # IoU the run stops, long before its 8 steps (the tiny model soon predicts no trail)
+    over = dict(max_steps=8, val_limit=3, patience=2, checkpoint_every=1)
+    full = train(_val_cfg(tiny_repo, tmp_path / "full", **over))
+    assert full.stopped_early
+    assert full.steps == _stop_step(full.validation, 2) < 8
+    assert [e["step"] for e in full.validation] == list(range(1, full.steps + 1))
+    assert all(e["frames"]["overall"] == 3 for e in full.validation)
+    assert full.best_step == _first_argmax(full.validation) < full.steps
+    log = json.loads((tmp_path / "full" / "train_log.json").read_text())
+    assert log["stopped_early"] is True
+    assert log["steps"] == full.steps
+    assert not _same_weights(_state(full.model_dir), _state(full.last_dir))
+
+    class Stop(Exception):
+        pass
+
+    def stop(step, _loss):
+        if step == 2:
+            raise Stop
+
+    with pytest.raises(Stop):
+        train(_val_cfg(tiny_repo, tmp_path / "cut", **over), on_step=stop)
+    ckpt = torch.load(tmp_path / "cut" / "checkpoints" / "last.pt", weights_only=True)
+    assert [e["step"] for e in ckpt["validation"]] == [1, 2]
+    assert ckpt["best_step"] is not None
+    resumed = train(_val_cfg(tiny_repo, tmp_path / "cut", resume=True, **over))
+    assert resumed.validation == full.validation
+    assert (resumed.steps, resumed.best_step, resumed.best_iou, resumed.stopped_early) == (
+        full.steps,
+        full.best_step,
+        full.best_iou,
+        True,
+    )
+    assert resumed.losses == full.losses
+    assert _same_weights(_state(resumed.model_dir), _state(full.model_dir))
+    assert _same_weights(_state(resumed.last_dir), _state(full.last_dir))
+    # resuming a run that patience stopped trains no further
+    again = train(_val_cfg(tiny_repo, tmp_path / "cut", resume=True, **over))
+    assert (again.steps, again.validation) == (full.steps, full.validation)
+
+
+def test_without_validation_the_model_is_the_last(tiny_repo, tmp_path, monkeypatch, capsys):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", None)  # not installed
+    res = train(_val_cfg(tiny_repo, tmp_path / "a", max_steps=1, val_split=None))
+    err = capsys.readouterr().err
+    assert err.count("TensorBoard events skipped") == 1
+    assert "pip install 'tomd-datasets[tensorboard]'" in err
+    assert "--no-tensorboard" in err
+    assert not (tmp_path / "a" / "tensorboard").exists()
+    assert (res.best_step, res.best_iou, res.validation, res.last_dir) == (None, None, [], None)
+    assert not (tmp_path / "a" / "model_last").exists()
+    about = json.loads((tmp_path / "a" / "model" / "training.json").read_text())
+    assert (about["step"], about["selected_by"], about["validation"]) == (1, "last step", None)
+    log = json.loads((tmp_path / "a" / "train_log.json").read_text())
+    assert (log["validation"], log["best_step"], log["stopped_early"]) == ([], None, False)
+    assert (tmp_path / "a" / "curves.png").is_file()  # the loss alone
+    # --no-tensorboard: not a word
+    train(_val_cfg(tiny_repo, tmp_path / "b", max_steps=1, val_split=None, tensorboard=False))
+    assert "TensorBoard" not in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("over", "match"),
+    [
+        (dict(val_every=0), "val every must be at least 1"),
+        (dict(val_limit=0), "val limit must be at least 1"),
+        (dict(patience=-1), "patience must be at least 1"),
+        (dict(patience=0), "patience must be at least 1"),
+        (dict(patience=3, val_split=None), "patience needs validation"),
+        (dict(val_split="nope"), r"has no split 'nope' to validate on \(it has \["),
+    ],
+)
+def test_bad_validation_settings(tiny_repo, tmp_path, over, match):
+    with pytest.raises(TrainingError, match=match) as err:
+        train(_val_cfg(tiny_repo, tmp_path / "x", **over))
+    assert "\n" not in str(err.value)
+    assert not (tmp_path / "x").exists()  # refused before anything was written
+
+
+def test_checkpoints_of_the_previous_version_are_refused(tiny_repo, tmp_path):
+    from model_zoo.benchmark._checkpoint import CHECKPOINT_VERSION, load_checkpoint
+
+    assert CHECKPOINT_VERSION == 3
+    path = tmp_path / "last.pt"
+    torch.save({"version": 2, "config": {}}, path)
+    with pytest.raises(CheckpointError, match="version 2, this release writes 3; start the run"):
+        load_checkpoint(path, _cfg(tiny_repo, tmp_path))
+
+
+def test_train_cli_validation_flags(tiny_repo, tmp_path, capsys):
+    from model_zoo.cli import _train_summary, build_parser, main
+
+    parse = build_parser().parse_args
+    base = ["train", SMALL, str(tiny_repo), "--out", str(tmp_path)]
+    args = parse(base)
+    assert (args.val_split, args.val_every, args.val_limit, args.patience) == ("auto", *[None] * 3)
+    assert not args.no_tensorboard
+    flags = ["--val-split", "none", "--val-every", "5", "--val-limit", "2", "--patience", "4"]
+    args = parse([*base, *flags, "--no-tensorboard"])
+    assert (args.val_split, args.val_every, args.val_limit, args.patience) == (None, 5, 2, 4)
+    assert args.no_tensorboard
+    assert parse([*base, "--val-split", "test_low"]).val_split == "test_low"
+    # bad values: one line naming the cause, exit status 2
+    assert main([*base, "--val-every", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "tomd train: error: val every must be at least 1 optimiser step, got 0"
+    assert main([*base, "--patience", "-2", "--quiet"]) == 2
+    assert "patience must be at least 1 evaluation, got -2" in capsys.readouterr().err
+    # the end of the run: the best step and its IoU per level
+    from model_zoo.benchmark import TrainResult
+
+    entry = {
+        "step": 4,
+        "loss": 0.5,
+        "iou": {"low": 0.25, "medium": None, "high": 0.5, "overall": 0.3},
+        "frames": {"low": 2, "medium": 0, "high": 1, "overall": 3},
+    }
+    res = TrainResult(None, [0.7, 0.6], 6, tmp_path, tmp_path / "model", 3.0)
+    res.best_step, res.best_iou, res.validation = 4, 0.3, [entry]
+    res.stopped_early, res.last_dir = True, tmp_path / "model_last"
+    text = _train_summary(SMALL, res)
+    assert "6 steps (stopped early" in text
+    assert (
+        "best: step 4 of 6, validation IoU % low 25.0 / medium - / high 50.0 / overall 30.0" in text
+    )
+
+
+def test_training_curves_figure(tmp_path):
+    from model_zoo.benchmark import BenchmarkError, figures
+
+    entries = [
+        {"step": 2, "loss": 0.6, "iou": {"low": None, "medium": 0.2, "high": 0.1, "overall": 0.15}},
+        {
+            "step": 4,
+            "loss": None,
+            "iou": {"low": None, "medium": 0.4, "high": 0.3, "overall": 0.35},
+        },
+    ]
+    for name, validation, best in (("val", entries, 4), ("none", [], None)):
+        p = figures.training_curves(
+            tmp_path / f"{name}.png", [0.7, 0.65, 0.5, 0.45], validation, best_step=best
+        )
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(BenchmarkError, match="no iou"):
+        figures.training_curves(tmp_path / "bad.png", [0.5], [{"step": 1, "loss": 0.4}])
