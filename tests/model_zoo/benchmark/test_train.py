@@ -215,7 +215,9 @@ def test_ddp_code_path_world_size_one(tiny_repo, tmp_path, monkeypatch):
 
     import torch.distributed as tdist
 
-    plain = train(_cfg(tiny_repo, tmp_path / "plain", max_steps=2, device="cpu"))
+    # validation on: rank 0 scores and broadcasts its result (to itself here)
+    val = dict(val_split="validation", val_every=1, val_limit=2)
+    plain = train(_cfg(tiny_repo, tmp_path / "plain", max_steps=2, device="cpu", **val))
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
@@ -229,9 +231,12 @@ def test_ddp_code_path_world_size_one(tiny_repo, tmp_path, monkeypatch):
     for k, v in env.items():
         monkeypatch.setenv(k, v)
     assert DistEnv.from_env().distributed
-    ddp = train(_cfg(tiny_repo, tmp_path / "ddp", max_steps=2, device="cpu"))
+    ddp = train(_cfg(tiny_repo, tmp_path / "ddp", max_steps=2, device="cpu", **val))
     assert not tdist.is_initialized()
     assert ddp.losses == pytest.approx(plain.losses, rel=1e-5)
+    assert [e["step"] for e in ddp.validation] == [1, 2]
+    assert [e["iou"] for e in ddp.validation] == [e["iou"] for e in plain.validation]
+    assert ddp.best_step == plain.best_step
     assert (tmp_path / "ddp" / "model" / "model.safetensors").is_file()
     assert not isinstance(ddp.model, torch.nn.parallel.DistributedDataParallel)
 
@@ -270,6 +275,14 @@ def test_torchrun_two_processes(tiny_repo, tmp_path):
         "--device",
         "cpu",
         "--quiet",
+        # rank 0 validates while rank 1 waits; both stop together (patience 1: at step 3 at
+        # the latest, where the run ends anyway)
+        "--val-every",
+        "2",
+        "--val-limit",
+        "3",
+        "--patience",
+        "1",
     ]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
@@ -277,10 +290,17 @@ def test_torchrun_two_processes(tiny_repo, tmp_path):
     assert log["world_size"] == 2
     assert log["steps"] == 3
     assert all(torch.isfinite(torch.tensor(log["losses"])))
+    assert [e["step"] for e in log["validation"]] == [2, 3]
+    assert all(e["frames"]["overall"] == 3 for e in log["validation"])
+    assert log["best_step"] in (2, 3)
+    assert f"best: step {log['best_step']} of 3, validation IoU %" in res.stdout
     import model_zoo
 
     model = model_zoo.from_pretrained(out / "model")
     assert sum(p.numel() for p in model.parameters()) > 0
+    assert json.loads((out / "model" / "training.json").read_text())["step"] == log["best_step"]
+    assert (out / "model_last" / "model.safetensors").is_file()
+    assert list((out / "tensorboard").glob("events.out.tfevents.*"))  # rank 0's only
 
 
 def test_which_runs_start_from_imagenet_weights(tmp_path):
