@@ -2,7 +2,8 @@
 
 Public API::
 
-    train, TrainConfig              tomd train: SGD (paper recipe), checkpoints, resume, DDP
+    train, TrainConfig              tomd train: SGD (paper recipe), validation and the best
+                                    model, curves, checkpoints, resume, DDP
     evaluate_model                  tomd evaluate --model/--weights: pooled metric + frames/s
     evaluate_predictions            tomd evaluate --predictions DIR: a submission folder
     Confusion, METRIC_VERSION       the frozen metric (see model_zoo.benchmark.metrics)

@@ -161,7 +161,9 @@ class ValHistory:
         entries = [_entry_of_json(e) for e in payload.get("validation", [])]
         best = payload.get("best_iou")
         step = payload.get("best_step")
-        return cls(entries, None if step is None else int(step), None if best is None else best)
+        return cls(
+            entries, None if step is None else int(step), None if best is None else float(best)
+        )
 
 
 def _entry_of_json(e: Mapping[str, Any]) -> ValEntry:

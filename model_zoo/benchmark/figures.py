@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from tomd_datasets.illumination import ILLUMINATION_LEVELS
 from tomd_datasets.labels import LOW_MAX_LUX, MEDIUM_MAX_LUX, format_lux
 from tomd_datasets.synth._camera import flat_patch_snr
 from tomd_datasets.synth.world import ZED_X, SynthConfig, sequence_world
@@ -350,13 +351,14 @@ def camera_snr(
     return _save(fig, path)
 
 
-#: Colours of the validation IoU curves (low, medium, high: dark to light; overall black).
-_LEVEL_COLOURS: Mapping[str, str] = {
-    "low": "#0072B2",
-    "medium": "#009E73",
-    "high": "#E69F00",
-    "overall": "#000000",
-}
+#: Colours of the validation IoU curves (the illumination levels, dark to light; overall black).
+_LEVEL_COLOURS: Mapping[str, str] = dict(
+    zip(
+        (*ILLUMINATION_LEVELS, "overall"),
+        ("#0072B2", "#009E73", "#E69F00", "#000000"),
+        strict=True,
+    )
+)
 
 
 def _smoothed(values: npt.NDArray[np.float64], weight: float) -> npt.NDArray[np.float64]:
