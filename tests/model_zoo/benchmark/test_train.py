@@ -446,8 +446,11 @@ def test_validation_curves_and_the_best_model(tiny_repo, tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     out = tmp_path / "run"
-    res = train(_val_cfg(tiny_repo, out, max_steps=3))
+    # the whole split: training and validation read their resized copies at 32x18, while
+    # `tomd evaluate` below decodes and resizes full frames: the same tensors, the same scores
+    res = train(_val_cfg(tiny_repo, out, max_steps=3, limit=None))
     log = json.loads((out / "train_log.json").read_text())
+    assert log["resized_copy"] is True
     assert log["config"]["val_split"] == "validation"  # "auto" resolved
     entries = log["validation"]
     assert [e["step"] for e in entries] == [1, 2, 3]
