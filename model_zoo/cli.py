@@ -149,7 +149,7 @@ def _train_val_args(p: argparse.ArgumentParser) -> None:
         "--val-limit",
         type=int,
         metavar="N",
-        help="score only the first N validation frames (smoke tests, speed)",
+        help="score only N validation frames, evenly spaced over the split (speed, smoke tests)",
     )
     g.add_argument(
         "--patience",
@@ -170,6 +170,13 @@ def _train_recipe_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-steps", type=int, help="stop after this many steps in total")
     p.add_argument("--batch-size", type=int, default=40, help="global batch (default 40)")
     p.add_argument("--lr", type=float, default=0.001, help="initial learning rate (0.001)")
+    p.add_argument(
+        "--optimizer",
+        choices=["sgd", "adamw"],
+        default="sgd",
+        help="sgd: SGD with momentum, the paper's (default); adamw: AdamW (torch's betas), "
+        "the CPU recipe's for tiny models from random weights",
+    )
     p.add_argument("--momentum", type=float, default=0.9, help="SGD momentum (0.9)")
     p.add_argument("--weight-decay", type=float, default=1e-4, help="weight decay (1e-4)")
     p.add_argument(
@@ -223,6 +230,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         max_steps=args.max_steps,
         batch_size=args.batch_size,
         lr=args.lr,
+        optimizer=args.optimizer,
         momentum=args.momentum,
         weight_decay=args.weight_decay,
         schedule=args.schedule,

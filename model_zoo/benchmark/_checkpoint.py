@@ -38,6 +38,7 @@ _RESUME_KEYS = (
     "batch_size",
     "seed",
     "lr",
+    "optimizer",
     "momentum",
     "weight_decay",
     "schedule",

@@ -54,6 +54,8 @@ class TrainConfig:
         max_steps: stop after this many optimiser steps in total.
         batch_size: global batch size (paper: 40), split evenly over ranks.
         lr: initial learning rate (paper: 0.001).
+        optimizer: ``sgd`` (the paper's SGD with momentum) or ``adamw`` (AdamW with
+            torch's default betas; ``momentum`` is then unused): see :mod:`._optim`.
         momentum: SGD momentum (paper: SGDM; 0.9).
         weight_decay: L2 weight decay (not stated in the paper; DMNet's 1e-4).
         schedule: ``poly`` (``lr·(1 − t/T)^poly_power`` over the run's T steps,
@@ -87,7 +89,9 @@ class TrainConfig:
             validation (``OUT/model`` is then the last model).
         val_every: validate every N optimiser steps (and at the last step);
             ``None``: at the end of every epoch.
-        val_limit: score only the first N frames of ``val_split`` (smoke tests, speed).
+        val_limit: score only N frames of ``val_split``, evenly spaced over it (every
+            ``len/N``-th row from the first; rows are in sequence and time order, so
+            the first N would be one sequence's): speed, smoke tests.
         patience: stop after this many evaluations in a row that do not beat the
             best validation IoU (overall); ``None``: never stop early.
         tensorboard: write TensorBoard events to ``OUT/tensorboard/`` (rank 0;
@@ -109,6 +113,7 @@ class TrainConfig:
     max_steps: int | None = None
     batch_size: int = 40
     lr: float = 0.001
+    optimizer: Literal["sgd", "adamw"] = "sgd"
     momentum: float = 0.9
     weight_decay: float = 1e-4
     schedule: Literal["poly", "constant"] = "poly"
@@ -149,6 +154,7 @@ class TrainConfig:
             (0 <= self.momentum < 1, f"momentum must be in [0, 1), got {self.momentum}"),
             (self.weight_decay >= 0, f"weight decay must be >= 0, got {self.weight_decay}"),
             (self.schedule in ("poly", "constant"), f"unknown schedule {self.schedule!r}"),
+            (self.optimizer in ("sgd", "adamw"), f"unknown optimizer {self.optimizer!r}"),
             (self.num_workers >= 0, "num_workers must be >= 0"),
             (self.checkpoint_every >= 0, "checkpoint_every must be >= 0"),
             (self.limit is None or self.limit >= 1, "limit must be at least 1"),

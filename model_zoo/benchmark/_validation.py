@@ -190,7 +190,7 @@ class ValSet:
 
     @classmethod
     def open(cls, cfg: TrainConfig, keys: Sequence[str], batch_size: int) -> ValSet:
-        """``cfg.val_split`` (resolved, not ``None``), its first ``val_limit`` frames.
+        """``cfg.val_split`` (resolved, not ``None``); ``val_limit`` frames of it, evenly spread.
 
         Raises:
             TrainingError: the split is empty. DatasetError: it cannot be read.
@@ -206,6 +206,7 @@ class ValSet:
                 cfg.size,
                 cfg.val_limit,
                 cache_resized=cfg.uses_resized_copy(),
+                spread=True,
             )
         except SubmissionError as err:
             raise TrainingError(f"validation split: {err}") from err

@@ -128,9 +128,12 @@ def _open(
     limit: int | None,
     *,
     cache_resized: bool = False,
+    spread: bool = False,
 ) -> _EvalFrames:
     """The split's frames; ``cache_resized``: model inputs from the copy stored at ``input_size``
-    (as ``tomd train`` reads them; the tensors are the same)."""
+    (as ``tomd train`` reads them; the tensors are the same). ``limit`` keeps the first
+    frames, or with ``spread`` that many spread evenly over the split (a split's rows
+    are ordered by sequence and time: its first frames are one sequence's)."""
     native = load(data, config, split=split, modalities=())
     view = None
     if keys:
@@ -139,12 +142,22 @@ def _open(
             data, config, split=split, size=input_size, modalities=tuple(keys), cache_resized=copy
         )
     if limit is not None:
-        native = native.select(range(min(limit, len(native))))
+        rows = _limited_rows(len(native), limit, spread)
+        native = native.select(rows)
         if view is not None:
-            view = view.select(range(min(limit, len(view))))
+            view = view.select(rows)
     if len(native) == 0:
         raise SubmissionError(f"{data}: split {split!r} of {config!r} has no frames")
     return _EvalFrames(native, view, keys)
+
+
+def _limited_rows(total: int, limit: int, spread: bool) -> list[int]:
+    """Rows ``limit`` keeps of ``total``: the first, or evenly spaced from the first."""
+    if limit >= total:
+        return list(range(total))
+    if not spread:
+        return list(range(limit))
+    return [(i * total) // limit for i in range(limit)]
 
 
 # -- models -------------------------------------------------------------------------------

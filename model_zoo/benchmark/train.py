@@ -66,6 +66,7 @@ from ._checkpoint import (
 )
 from ._distributed import DistEnv, barrier, init_process_group, mean_over_ranks
 from ._errors import CheckpointError, TrainingError
+from ._optim import build_optimizer, build_scheduler
 from ._trainconfig import TrainConfig, TrainResult
 from ._validation import ValHistory, Watch, log_fields, resolve_validation
 from .metrics import IGNORE_INDEX
@@ -184,16 +185,6 @@ def build_model(cfg: TrainConfig) -> Any:
             raise TrainingError(f"{cfg.model} has no backbone with ImageNet weights to load")
         load(cfg.backbone_weights)
     return model
-
-
-def _scheduler(
-    optimizer: torch.optim.Optimizer, cfg: TrainConfig, total: int
-) -> torch.optim.lr_scheduler.LRScheduler:
-    if cfg.schedule == "poly":
-        return torch.optim.lr_scheduler.PolynomialLR(
-            optimizer, total_iters=total, power=cfg.poly_power
-        )
-    return torch.optim.lr_scheduler.ConstantLR(optimizer, factor=1.0, total_iters=0)
 
 
 @dataclass(frozen=True)
@@ -368,22 +359,6 @@ class _Run:
             )
 
 
-def _optimizer(model: nn.Module, cfg: TrainConfig) -> torch.optim.SGD:
-    """SGD with weight decay on the weights, none on biases and norm parameters."""
-    decay: list[nn.Parameter] = []
-    no_decay: list[nn.Parameter] = []
-    for name, p in model.named_parameters():
-        (no_decay if p.ndim <= 1 or name.endswith(".bias") else decay).append(p)
-    return torch.optim.SGD(
-        [
-            {"params": decay, "weight_decay": cfg.weight_decay},
-            {"params": no_decay, "weight_decay": 0.0},
-        ],
-        lr=cfg.lr,
-        momentum=cfg.momentum,
-    )
-
-
 def _sampler(
     frames: int, cfg: TrainConfig, dist: DistEnv
 ) -> torch.utils.data.DistributedSampler[int]:
@@ -555,12 +530,12 @@ def _train(
     frames = _Frames(_open_split(cfg, spec.inputs, dist), spec.inputs, cfg)
     sampler = _sampler(len(frames), cfg, dist)
     plan = _schedule(cfg, per_rank, len(frames), len(sampler))
-    optimizer = _optimizer(model, cfg)
+    optimizer = build_optimizer(model, cfg)
     precision = amp_policy(device, cfg.amp)
     run = _Run(
         model,
         optimizer,
-        _scheduler(optimizer, cfg, plan.total),
+        build_scheduler(optimizer, cfg, plan.total),
         torch.amp.GradScaler(device.type, enabled=precision.scaler),
     )
     if cfg.resume:

@@ -174,6 +174,35 @@ def test_constant_schedule_keeps_the_lr(tiny_repo, tmp_path):
     assert log["lrs"] == [0.05, 0.05, 0.05]
 
 
+def test_adamw_first_step_moves_every_weight_by_the_lr(tiny_repo, tmp_path):
+    # AdamW's first bias-corrected step is lr * g / (|g| + eps): about lr for every weight
+    # with a gradient, whatever the gradient's size (an SGD step would be lr * g)
+    cfg = _cfg(
+        tiny_repo, tmp_path / "run", optimizer="adamw", lr=0.01, max_steps=1, weight_decay=0.0
+    )
+    before = {k: v.clone() for k, v in build_model(cfg).state_dict().items()}
+    res = train(cfg)
+    after = res.model.state_dict()
+    moved = (after["head.classifier.weight"] - before["head.classifier.weight"]).abs().flatten()
+    assert float(moved.median()) == pytest.approx(0.01, rel=0.02)
+    ckpt = torch.load(tmp_path / "run" / "checkpoints" / "last.pt", weights_only=True)
+    assert "exp_avg_sq" in next(iter(ckpt["optimizer"]["state"].values()))
+    with pytest.raises(CheckpointError, match="optimizer"):
+        train(_cfg(tiny_repo, tmp_path / "run", max_steps=2, resume=True))
+    with pytest.raises(TrainingError, match="unknown optimizer"):
+        _cfg(tiny_repo, tmp_path, optimizer="lamb").validated()
+
+
+def test_limited_rows_first_or_spread():
+    from model_zoo.benchmark.evaluate import _limited_rows
+
+    assert _limited_rows(10, 3, spread=False) == [0, 1, 2]
+    assert _limited_rows(10, 3, spread=True) == [0, 3, 6]
+    assert _limited_rows(987, 200, spread=True)[-1] == 982
+    assert len(set(_limited_rows(987, 200, spread=True))) == 200
+    assert _limited_rows(4, 9, spread=True) == [0, 1, 2, 3]
+
+
 def test_amp_policy_per_device():
     cuda, cpu = torch.device("cuda", 0), torch.device("cpu")
     off = AmpPolicy(enabled=False, dtype=None, scaler=False)
