@@ -68,6 +68,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from model_zoo.recipes import CPU_RECIPE
+
 TABLE_IV_ROWS = (
     "dmf_none_rgb_rgb",
     "dmf_none_ds_ds",
@@ -94,6 +96,8 @@ LEVELS = ("low", "medium", "high", "overall")
 HERE = Path(__file__).resolve().parent
 DEFAULT_RESULTS = HERE / "results" / "study_low_lux.json"
 DEFAULT_WORK = HERE / "out" / "study_low_lux"
+#: Optimiser steps per run (the CPU recipe on this world: see the module docstring).
+STEPS = 1500
 #: Student's t (two-sided 95 %) by degrees of freedom, for the seed intervals.
 _T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571}
 
@@ -123,14 +127,15 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
         "world": _jsonable(dataclasses.asdict(_synth_config(args))),
         "split": {"test_m": args.test_len, "buffer_m": args.buffer, "paper_full": args.paper_full},
         "training": {
+            "recipe": CPU_RECIPE.name,
+            **_jsonable(CPU_RECIPE.settings()),
             "size": args.size,
             "crop": args.crop,
-            "crop_max_ratio": 0.75,
             "per_level": args.per_level,
             "steps": args.steps,
-            "batch_size": 8,
-            "lr": 0.01,
-            "tiny": True,
+            "val_every": args.val_every,
+            "val_limit": args.val_limit,
+            "train_limit": args.train_limit,
         },
         "camera": _jsonable(dataclasses.asdict(world.ZED_X)),
     }
@@ -266,6 +271,39 @@ def _shuffle_input2(model: Any) -> None:
     model.forward_features = shuffled
 
 
+def _training_record(
+    run: Any, repo: Path, size: tuple[int, int] | None, train_limit: int
+) -> dict[str, Any]:
+    """The run's curve, the step its kept model comes from, and how well it fits its training
+    frames (IoU % of ``train_limit`` training frames, evenly spread; the same metric)."""
+    from model_zoo.benchmark import evaluate_model
+
+    fit = evaluate_model(
+        run.model,
+        str(repo),
+        split="train",
+        input_size=size,
+        limit=train_limit or None,
+        spread=True,
+        progress=False,
+    )
+    return {
+        "best_step": run.best_step,
+        "steps": run.steps,
+        "stopped_early": run.stopped_early,
+        "train_iou": round(100 * float(fit["overall"]["iou"] or 0.0), 2),
+        "curve": [
+            {
+                "step": e["step"],
+                "loss": e["loss"],
+                "iou": {k: None if v is None else round(100 * v, 2) for k, v in e["iou"].items()},
+            }
+            for e in run.validation
+        ],
+        "losses": [round(v, 4) for v in run.losses],
+    }
+
+
 def _load(path: Path) -> dict[str, Any]:
     if path.is_file():
         data: dict[str, Any] = json.loads(path.read_text())
@@ -389,12 +427,33 @@ def main() -> int:
     ap.add_argument(
         "--paper-full", type=int, default=2, help="fully annotated sequence (default 2, a dusk run)"
     )
-    ap.add_argument("--steps", type=int, default=600, help="optimiser steps per run (default 600)")
     ap.add_argument(
-        "--size", default=None, help="resize frames to WxH for the model (default: stored 640x360)"
+        "--steps", type=int, default=STEPS, help=f"optimiser steps per run (default {STEPS})"
     )
     ap.add_argument(
-        "--crop", default="160x96", help="train on random WxH crops (default 160x96; 'none': whole)"
+        "--size",
+        default="320x180",
+        help="the model's WxH, frames resized from the stored 640x360 (default 320x180; 'none': "
+        "stored)",
+    )
+    ap.add_argument(
+        "--crop", default="none", help="train on random WxH crops (default 'none': whole frames)"
+    )
+    ap.add_argument(
+        "--val-every", type=int, default=100, help="validate every N steps (default 100)"
+    )
+    ap.add_argument(
+        "--val-limit",
+        type=int,
+        default=200,
+        help="validation frames scored, evenly spread over the split (default 200)",
+    )
+    ap.add_argument(
+        "--train-limit",
+        type=int,
+        default=300,
+        help="training frames (evenly spread) scored for the fit after training (default 300; "
+        "0: all)",
     )
     ap.add_argument(
         "--per-level",
@@ -450,7 +509,7 @@ def main() -> int:
         print(f"unknown protocols or models: {', '.join(bad + unknown)}", file=sys.stderr)
         return 2
     seeds = [int(s) for s in args.seeds.split(",")]
-    size = _wxh(args.size) if args.size else None
+    size = _wxh(args.size) if args.size and args.size != "none" else None
     crop = _wxh(args.crop) if args.crop and args.crop != "none" else None
     args.work.mkdir(parents=True, exist_ok=True)
     bags = _bags(args.work, args)
@@ -514,15 +573,14 @@ def main() -> int:
                 out=out,
                 resume=(out / "checkpoints" / "last.pt").is_file(),
                 size=size,
-                crop=crop,
-                tiny=True,
+                **{**CPU_RECIPE.settings(), "crop": crop},
                 max_steps=args.steps,
-                batch_size=8,
-                lr=0.01,
                 seed=seed,
                 num_workers=args.workers,
                 progress=False,
-                val_split=None,  # the study scores the last model, as its results were made
+                val_every=args.val_every,
+                val_limit=args.val_limit,
+                tensorboard=False,
             )
         )
         sizes = data["protocols"][protocol]["split_sizes"]
@@ -530,6 +588,7 @@ def main() -> int:
         if getattr(run.model, "input2", None) not in (None, run.model.input1):
             _shuffle_input2(run.model)
             rec["shuffled"] = _score(run.model, repo, n, sizes, size)
+        rec.update(_training_record(run, repo, size, args.train_limit))
         rec["seconds"] = round(time.perf_counter() - t1, 1)
         runs[key] = rec
         _save(args.results, data)

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
+import shutil
 import time
 from collections.abc import Iterator
 from dataclasses import replace
@@ -18,6 +20,7 @@ from typing import Any
 
 import model_zoo
 from model_zoo.errors import require_models_extra
+from model_zoo.recipes import CPU_RECIPE
 from tomd_datasets.cliargs import size
 from tomd_datasets.illumination import ILLUMINATION_LEVELS, UNKNOWN_LEVEL
 
@@ -34,11 +37,14 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         "stretch of the route, never seen in training under any light, with validation "
         "margins: OUT/splits.csv), convert the bags into a Hub-ready dataset repository "
         "(OUT/tomd), train the RGB-only, cross RGB/D_d, mixed RGB + rgD_d and early rgD_d "
-        "models (tiny variants, small resolution), evaluate each per illumination level "
-        "on the test split, print the leaderboard (Table IV) and write the pictures. "
-        "About 7 minutes on 2 idle CPU cores. "
-        "Outputs: OUT/models/<name> (save_pretrained), OUT/results/<name>.json, "
-        "OUT/leaderboard/ (Markdown + CSV), OUT/figures/*.png.",
+        "models with the CPU recipe (tiny variants on whole 320x180 frames, AdamW; the "
+        "validation split scored after every epoch, the best epoch's model kept), score "
+        "each on its own training frames and per illumination level on the test split, "
+        "print the leaderboard (Table IV) and write the pictures, learning curves included. "
+        "Under 10 minutes on 2 idle CPU cores. "
+        "Outputs: OUT/models/<name> (save_pretrained), OUT/runs/<name> (curves, "
+        "train_log.json), OUT/results/<name>.json, OUT/leaderboard/ (Markdown + CSV), "
+        "OUT/figures/*.png.",
     )
     p.add_argument(
         "out", nargs="?", type=Path, default=Path("tomd-demo"), help="default ./tomd-demo"
@@ -53,10 +59,11 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument(
         "--crop",
         type=lambda s: size(s, "--crop"),
-        default=(160, 96),
+        default=None,
         metavar="WxH",
         help="train on random WxH crops, redrawn while one class covers > 75%% of one "
-        "(default 160x96; models are scored on whole frames)",
+        "(default: whole frames, as models are scored; a crop hides where in the frame "
+        "it was cut)",
     )
     _world_args(p)
     _training_args(p)
@@ -103,11 +110,33 @@ def _training_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--epochs", type=int, default=_DEMO_EPOCHS, help=f"default {_DEMO_EPOCHS}")
     p.add_argument("--batch-size", type=int, default=8, help="default 8")
-    p.add_argument("--lr", type=float, default=0.01, help="default 0.01 (tiny models from scratch)")
+    p.add_argument(
+        "--optimizer",
+        choices=["sgd", "adamw"],
+        default=CPU_RECIPE.optimizer,
+        help=f"default {CPU_RECIPE.optimizer} (the CPU recipe: tiny models from scratch)",
+    )
+    p.add_argument(
+        "--lr",
+        type=float,
+        default=CPU_RECIPE.lr,
+        help=f"default {CPU_RECIPE.lr:g} (the CPU recipe)",
+    )
+    p.add_argument(
+        "--val-limit",
+        type=int,
+        default=_DEMO_VAL_FRAMES,
+        metavar="N",
+        help=f"validation frames scored at every epoch end (default {_DEMO_VAL_FRAMES}, "
+        "evenly spread; the best epoch's model is kept)",
+    )
 
 
-#: Demo training length: enough for the tiny models to converge on ~170 frames.
+#: Demo training length in passes over its ~170 training frames (the CPU recipe's whole
+#: frames at 320x180); validation after each keeps the best epoch's model.
 _DEMO_EPOCHS = 12
+#: Validation frames scored after each epoch (of ~90, evenly spread: each light, each place).
+_DEMO_VAL_FRAMES = 45
 #: Seconds per sequence: TOMD's 0.2 m/s over a 20 m route, one frame a second.
 _DEMO_DURATION_S = 100.0
 #: The demo world's LiDAR and camera rate: TOMD's key frames (one in ten of 10 Hz).
@@ -224,8 +253,8 @@ def _train_and_score(
     size = args.size or stored
     seen = f"{size[0]}x{size[1]}" + (f" ({args.crop[0]}x{args.crop[1]} crops)" if args.crop else "")
     print(
-        f"{step} training {name} (tiny) at {seen}, {args.epochs} epochs, "
-        "then evaluating it on the test split"
+        f"{step} training {name} (tiny) at {seen}, {args.epochs} epochs ({args.optimizer}, "
+        f"lr {args.lr:g}), validating after each; then scoring it on the train and test splits"
     )
     run = train(
         TrainConfig(
@@ -233,20 +262,32 @@ def _train_and_score(
             data=str(repo),
             out=out / "runs" / name,
             size=args.size,
-            crop=args.crop,
-            tiny=True,
+            **{
+                **CPU_RECIPE.settings(),
+                "crop": args.crop,
+                "batch_size": args.batch_size,
+                "optimizer": args.optimizer,
+                "lr": args.lr,
+            },
             epochs=args.epochs,
-            batch_size=args.batch_size,
-            lr=args.lr,
             seed=args.seed,
+            val_limit=args.val_limit,
+            tensorboard=False,
             progress=not args.quiet,
         )
     )
-    run.model.save_pretrained(out / "models" / name)
+    # the kept model with its training.json (the step it comes from and its validation)
+    shutil.copytree(run.out / "model", out / "models" / name, dirs_exist_ok=True)
+    best = (
+        f"best validation IoU {100 * run.best_iou:.1f} at step {run.best_step}"
+        if (run.best_iou is not None)
+        else "no validation"
+    )
     print(
         f"  {run.steps} steps in {run.seconds:.0f} s, loss {run.losses[0]:.3f} -> "
-        f"{run.losses[-1]:.3f}; saved to {out / 'models' / name}"
+        f"{run.losses[-1]:.3f}; {best}; saved to {out / 'models' / name}"
     )
+    fit = evaluate_model(run.model, str(repo), split="train", input_size=args.size, progress=False)
     res = evaluate_model(
         run.model,
         str(repo),
@@ -255,12 +296,22 @@ def _train_and_score(
         save_predictions=out / "predictions" / name,
         progress=not args.quiet,
     )
+    print(
+        f"  IoU on its own training frames {_pct(fit['overall']['iou'])}, "
+        f"on the test split {_pct(res['overall']['iou'])} ("
+        + ", ".join(f"{lv} {_pct(e['iou'])}" for lv, e in res["by_illumination"].items())
+        + ")"
+    )
     print("  " + format_result(res).replace("\n", "\n  "))
     path = write_result(res, out / "results" / f"{name}.json")
     write_model_card(
         run.model, res, out / "models" / name, training_data="tomd demo: synthetic TOMD, train"
     )
     return path
+
+
+def _pct(value: float | None) -> str:
+    return "-" if value is None else f"{100 * value:.1f}"
 
 
 def _leaderboard(out: Path, results: list[Path]) -> None:
@@ -304,7 +355,8 @@ def _leakfree_splits(cfg: Any, path: Path, test_m: float, buffer_m: float) -> Pa
 def _demo_figures(
     out: Path, repo: Path, results: list[Path], image_size: tuple[int, int]
 ) -> list[Path]:
-    """Overlays (one test frame per level), LiDAR on the image, lux over time, IoU vs lux."""
+    """Overlays (one test frame per level), LiDAR on the image, lux over time, IoU vs lux,
+    the models' learning curves and the camera model's pictures."""
     # heavy: matplotlib (figures), datasets, numpy
     import datasets
     import numpy as np
@@ -356,6 +408,13 @@ def _demo_figures(
         series[name] = ((t - t.min()) / 1e9, lux)
     made.append(figures.lux_over_time(figdir / "lux_over_time.png", series))
     made.append(figures.iou_vs_lux(figdir / "iou_vs_lux.svg", loaded))
+    logs = {
+        r["submission"]["name"]: json.loads(
+            (out / "runs" / r["submission"]["name"] / "train_log.json").read_text("utf-8")
+        )
+        for r in loaded
+    }
+    made.append(figures.learning_curves(figdir / "learning_curves.png", logs))
     # The camera model behind the synthetic images: one view under falling light, SNR vs lux.
     made.append(figures.camera_lux_views(figdir / "camera_lux_views.png", size=image_size))
     made.append(figures.camera_snr(figdir / "camera_snr.png", size=image_size))

@@ -302,6 +302,7 @@ def evaluate_model(
     device: str | torch.device | None = None,
     num_workers: int = 0,
     limit: int | None = None,
+    spread: bool = False,
     weights: str | None = None,
     save_predictions: str | Path | None = None,
     progress: bool = True,
@@ -317,7 +318,8 @@ def evaluate_model(
         batch_size: frames per forward pass (also for the speed measurement).
         device: default: CUDA if available, else CPU.
         num_workers: DataLoader workers for decoding.
-        limit: score only the first N frames (smoke tests).
+        limit: score only the first N frames (smoke tests), or with ``spread`` N
+            frames evenly spaced over the split.
         weights: where the weights came from, recorded in the result.
         save_predictions: also write the predicted masks as a predictions folder.
         progress: show a progress bar.
@@ -331,7 +333,7 @@ def evaluate_model(
     dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     identity = dataset_identity(data, config, split)
     keys = tuple(model.required_inputs)
-    frames = _open(data, config, split, keys, input_size, limit)
+    frames = _open(data, config, split, keys, input_size, limit, spread=spread)
     loader = torch.utils.data.DataLoader(
         frames, batch_size=batch_size, collate_fn=_collate, num_workers=num_workers
     )

@@ -49,6 +49,7 @@ __all__ = [
     "camera_lux_views",
     "camera_snr",
     "iou_vs_lux",
+    "learning_curves",
     "lidar_overlay",
     "lux_over_time",
     "overlay_masks",
@@ -443,6 +444,53 @@ def training_curves(
     if not steps:
         ax_iou.text(0.5, 0.5, "no validation", ha="center", va="center", transform=ax_iou.transAxes)
     for ax in (ax_loss, ax_iou):
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+    return _save(fig, path)
+
+
+def learning_curves(
+    path: str | Path,
+    runs: Mapping[str, Mapping[str, Any]],
+    *,
+    smoothing: float = 0.9,
+) -> Path:
+    """Several runs' curves as one PNG: smoothed training loss, validation IoU (overall).
+
+    Args:
+        path: the ``.png`` to write.
+        runs: model name → a ``train_log.json`` (``losses``, ``validation``,
+            ``best_step``), e.g. the demo's models.
+        smoothing: weight of the loss's moving average, in [0, 1).
+
+    Raises:
+        BenchmarkError: matplotlib missing, a malformed record, a bad ``smoothing``.
+    """
+    if not 0 <= smoothing < 1:
+        raise BenchmarkError(f"smoothing must be in [0, 1), got {smoothing}")
+    plt = _plt()
+    fig, (ax_loss, ax_iou) = plt.subplots(1, 2, figsize=(11, 3.8))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, (name, log) in enumerate(runs.items()):
+        colour = colours[i % len(colours)]
+        loss = np.asarray(log.get("losses", ()), np.float64).reshape(-1)
+        if len(loss):
+            x = np.arange(1, len(loss) + 1)
+            ax_loss.plot(x, _smoothed(loss, smoothing), color=colour, lw=1.4, label=name)
+        validation = log.get("validation") or ()
+        steps = [int(v) for v in _val_series(validation, "step", None)]
+        iou = [100 * v for v in _val_series(validation, "iou", "overall")]
+        ax_iou.plot(steps, iou, "o-", color=colour, ms=3, lw=1.4, label=name)
+        best = log.get("best_step")
+        if best is not None and best in steps:
+            ax_iou.plot([best], [iou[steps.index(best)]], "*", color=colour, ms=11)
+    ax_loss.set_ylabel("training cross-entropy (nats / pixel, smoothed)")
+    ax_iou.set_ylabel("validation IoU (%), overall")
+    ax_iou.set_title("Validation IoU (★: the kept model)", fontsize=9)
+    ax_loss.set_title("Training loss", fontsize=9)
+    for ax in (ax_loss, ax_iou):
+        ax.set_xlabel("optimiser step")
+        ax.grid(True, alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7)
     return _save(fig, path)

@@ -27,10 +27,8 @@ def test_demo_small(tmp_path, capsys):
         "1",
         "--image-size",
         "64x36",
-        "--crop",
-        "32x18",
         "--epochs",
-        "1",
+        "2",
         "--batch-size",
         "4",
     ]
@@ -51,11 +49,20 @@ def test_demo_small(tmp_path, capsys):
         n_test = (out / "splits.csv").read_text().count(",test\n")
         assert n_test > 15
         assert result["dataset"]["frames"] == result["dataset"]["num_examples"] == n_test
+        # the kept model is the best of the two epochs' validations, and says so
+        log = json.loads((out / "runs" / name / "train_log.json").read_text())
+        ious = [e["iou"]["overall"] or 0.0 for e in log["validation"]]
+        assert len(ious) == 2
+        assert log["best_step"] == log["validation"][ious.index(max(ious))]["step"]
+        kept = json.loads((out / "models" / name / "training.json").read_text())
+        assert kept["step"] == log["best_step"]
+    assert text.count("IoU on its own training frames") == 4
     assert {p.name for p in (out / "figures").iterdir()} == {
         "predictions.png",
         "lidar_on_image.png",
         "lux_over_time.png",
         "iou_vs_lux.svg",
+        "learning_curves.png",
         "camera_lux_views.png",
         "camera_snr.png",
     }

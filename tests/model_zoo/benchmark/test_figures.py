@@ -184,3 +184,22 @@ def test_lux_over_time_draws_rows_in_time_order(tmp_path, monkeypatch):
     (line,) = [ln for ln in drawn[0].axes[0].get_lines() if ln.get_label() == "seq"]
     assert list(line.get_xdata()) == [0.0, 1.0, 10.0, 11.0, 20.0, 21.0]
     assert list(line.get_ydata()) == [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
+
+
+def test_learning_curves_of_several_runs(tmp_path):
+    import pytest
+
+    from model_zoo.benchmark import BenchmarkError, figures
+
+    def log(best):
+        val = [
+            {"step": s, "loss": 0.5, "iou": {"overall": v}} for s, v in ((2, 0.3), (4, 0.6))
+        ]
+        return {"losses": [0.7, 0.6, 0.5, 0.4], "validation": val, "best_step": best}
+
+    p = figures.learning_curves(tmp_path / "c.png", {"a": log(4), "b": log(None)})
+    assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(BenchmarkError, match="no iou"):
+        figures.learning_curves(tmp_path / "bad.png", {"a": {"validation": [{"step": 1}]}})
+    with pytest.raises(BenchmarkError, match="smoothing"):
+        figures.learning_curves(tmp_path / "bad.png", {}, smoothing=1.0)
