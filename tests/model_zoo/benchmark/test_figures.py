@@ -192,9 +192,7 @@ def test_learning_curves_of_several_runs(tmp_path):
     from model_zoo.benchmark import BenchmarkError, figures
 
     def log(best):
-        val = [
-            {"step": s, "loss": 0.5, "iou": {"overall": v}} for s, v in ((2, 0.3), (4, 0.6))
-        ]
+        val = [{"step": s, "loss": 0.5, "iou": {"overall": v}} for s, v in ((2, 0.3), (4, 0.6))]
         return {"losses": [0.7, 0.6, 0.5, 0.4], "validation": val, "best_step": best}
 
     p = figures.learning_curves(tmp_path / "c.png", {"a": log(4), "b": log(None)})
