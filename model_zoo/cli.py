@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 
 from model_zoo import demo
 from model_zoo.errors import require_models_extra
+from model_zoo.recipes import PAPER_RECIPE, RECIPES
 from tomd_datasets import cli as data_cli
 from tomd_datasets.cliargs import add_recording_args, size, topic_map
 from tomd_datasets.errors import ConfigError
@@ -165,25 +166,36 @@ def _train_val_args(p: argparse.ArgumentParser) -> None:
 
 
 def _train_recipe_args(p: argparse.ArgumentParser) -> None:
-    """The optimisation and augmentation options of ``tomd train`` (the paper's recipe)."""
+    """The optimisation and augmentation options of ``tomd train`` (default: the paper's recipe).
+
+    The options a recipe sets default to ``None`` here; :func:`_apply_recipe` fills them.
+    """
+    p.add_argument(
+        "--recipe",
+        choices=sorted(RECIPES),
+        default=PAPER_RECIPE.name,
+        help="defaults for --tiny, --crop, --optimizer, --lr, --batch-size, --weight-decay and "
+        "--schedule (options given on the command line win): "
+        + "; ".join(f"{r.name}: {r.description}" for r in RECIPES.values())
+        + f" (default {PAPER_RECIPE.name})",
+    )
     p.add_argument("--epochs", type=int, default=50, help="passes over the split (default 50)")
     p.add_argument("--max-steps", type=int, help="stop after this many steps in total")
-    p.add_argument("--batch-size", type=int, default=40, help="global batch (default 40)")
-    p.add_argument("--lr", type=float, default=0.001, help="initial learning rate (0.001)")
+    p.add_argument("--batch-size", type=int, help="global batch (paper recipe: 40)")
+    p.add_argument("--lr", type=float, help="initial learning rate (paper recipe: 0.001)")
     p.add_argument(
         "--optimizer",
         choices=["sgd", "adamw"],
-        default="sgd",
-        help="sgd: SGD with momentum, the paper's (default); adamw: AdamW (torch's betas), "
-        "the CPU recipe's for tiny models from random weights",
+        help="sgd: SGD with momentum, the paper's; adamw: AdamW (torch's betas), the CPU "
+        "recipe's for tiny models from random weights",
     )
     p.add_argument("--momentum", type=float, default=0.9, help="SGD momentum (0.9)")
-    p.add_argument("--weight-decay", type=float, default=1e-4, help="weight decay (1e-4)")
+    p.add_argument("--weight-decay", type=float, help="weight decay (both recipes: 1e-4)")
     p.add_argument(
         "--schedule",
         choices=["poly", "constant"],
-        default="poly",
-        help="lr schedule: poly, lr·(1 − step/steps)^0.9 (torch PolynomialLR), or constant",
+        help="lr schedule: poly, lr·(1 − step/steps)^0.9 (torch PolynomialLR; both recipes), "
+        "or constant",
     )
     p.add_argument("--no-flip", action="store_true", help="no horizontal flips")
     p.add_argument(
@@ -210,8 +222,19 @@ def _train_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+def _apply_recipe(args: argparse.Namespace) -> None:
+    """Fill the options ``--recipe`` sets and the command line left out (``--tiny``: either)."""
+    recipe = RECIPES[args.recipe]
+    for key, value in recipe.settings().items():
+        if key == "tiny":
+            args.tiny = args.tiny or bool(value)
+        elif getattr(args, key) is None:
+            setattr(args, key, value)
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     require_models_extra("tomd train")
+    _apply_recipe(args)
     from model_zoo.benchmark.train import TrainConfig, train  # heavy: torch
 
     _quiet_datasets(args.quiet)

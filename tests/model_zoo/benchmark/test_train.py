@@ -695,3 +695,22 @@ def test_training_curves_figure(tmp_path):
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(BenchmarkError, match="no iou"):
         figures.training_curves(tmp_path / "bad.png", [0.5], [{"step": 1, "loss": 0.4}])
+
+
+def test_train_cli_recipes_fill_what_the_command_line_leaves_out(tmp_path):
+    from model_zoo.cli import _apply_recipe, build_parser
+    from model_zoo.recipes import CPU_RECIPE, PAPER_RECIPE
+
+    parse = build_parser().parse_args
+    base = ["train", SMALL, "repo", "--out", str(tmp_path)]
+    paper = parse(base)
+    _apply_recipe(paper)
+    assert (paper.optimizer, paper.lr, paper.batch_size, paper.tiny) == ("sgd", 0.001, 40, False)
+    assert (paper.weight_decay, paper.schedule, paper.crop) == (1e-4, "poly", None)
+    cpu = parse([*base, "--recipe", "cpu", "--lr", "0.01", "--crop", "64x32"])
+    _apply_recipe(cpu)
+    assert (cpu.optimizer, cpu.batch_size, cpu.tiny) == ("adamw", 8, True)
+    assert (cpu.lr, cpu.crop) == (0.01, (64, 32))  # given on the command line: kept
+    # the recipe's settings are TrainConfig fields and make a valid config
+    for recipe in (PAPER_RECIPE, CPU_RECIPE):
+        TrainConfig(model=SMALL, data="repo", out=tmp_path, **recipe.settings()).validated()
