@@ -29,12 +29,18 @@ Protocols (each a split file given to ``tomd convert --splits``):
 The world is sampled at 1 Hz (``--hz``): every tenth frame of the 10 Hz
 LiDAR clock, TOMD's key-frame rate (20 cm apart at 0.2 m/s). Images are stored
 at 640×360: one pixel = 3×3 photosites of the 1920×1080 sensor, with the noise
-that implies. The tiny models train on random 160×96 crops of them
-(``--crop``; redrawn while one class covers more than 75 % of the crop, as
-mmsegmentation's ``RandomCrop(cat_max_ratio=0.75)``: without it the crops are
-mostly grass and sky and the model learned nothing in 300 steps) and are
-scored on whole 640×360 frames, so a model pixel covers 9 photosites.
-``--size`` resizes the frames first instead (160×90: 144 photosites).
+that implies. The tiny models train with the CPU recipe
+(:data:`model_zoo.recipes.CPU_RECIPE`: whole frames, AdamW, cross-entropy +
+Dice) on the frames resized to 320×180 (``--size``; a model pixel covers 6×6
+photosites, and the dark frames at that size still carry the camera's noise:
+after the ISP an 18 % grey card at 0.5 lx has an SNR of 15.3 at 320×180
+against 14.8 at 640×360, because the denoiser and the row and column noise do
+not average away), for ``--steps`` steps, validating every ``--val-every``
+steps on ``--val-limit`` validation frames spread over the split and keeping
+the best model. Each run records its curve, the step its model comes from and
+its IoU on ``--train-limit`` of its own training frames. The results of the
+first recipe (SGD on 160×96 crops, 600 steps, the last model) are
+``results/study_low_lux_crops_sgd600.json`` and ``.md``.
 
 Under ``leakfree`` every level is scored on the same number of frames: the
 first ``n`` of ``test_low``, ``test_medium`` and ``test_high``, ``n`` the

@@ -174,8 +174,8 @@ def _train_recipe_args(p: argparse.ArgumentParser) -> None:
         "--recipe",
         choices=sorted(RECIPES),
         default=PAPER_RECIPE.name,
-        help="defaults for --tiny, --crop, --optimizer, --lr, --batch-size, --weight-decay and "
-        "--schedule (options given on the command line win): "
+        help="defaults for --tiny, --crop, --optimizer, --lr, --batch-size, --weight-decay, "
+        "--schedule and --dice-weight (options given on the command line win): "
         + "; ".join(f"{r.name}: {r.description}" for r in RECIPES.values())
         + f" (default {PAPER_RECIPE.name})",
     )
@@ -190,6 +190,12 @@ def _train_recipe_args(p: argparse.ArgumentParser) -> None:
         "recipe's for tiny models from random weights",
     )
     p.add_argument("--momentum", type=float, default=0.9, help="SGD momentum (0.9)")
+    p.add_argument(
+        "--dice-weight",
+        type=float,
+        help="add this times the soft Dice loss of the trail to the cross-entropy "
+        "(paper recipe: 0, cross-entropy alone; cpu recipe: 1)",
+    )
     p.add_argument("--weight-decay", type=float, help="weight decay (both recipes: 1e-4)")
     p.add_argument(
         "--schedule",
@@ -254,6 +260,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         batch_size=args.batch_size,
         lr=args.lr,
         optimizer=args.optimizer,
+        dice_weight=args.dice_weight,
         momentum=args.momentum,
         weight_decay=args.weight_decay,
         schedule=args.schedule,

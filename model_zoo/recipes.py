@@ -12,7 +12,10 @@ Two exist:
   study section for the evidence): whole frames rather than crops (a crop hides
   where in the frame it was cut, and the class-ratio redraw shows the trail far
   more often than a frame does), AdamW (Loshchilov & Hutter, ICLR 2019) at lr
-  0.002 with a poly decay, batch 8, and validation that keeps the best model.
+  0.002 with a poly decay, batch 8, the cross-entropy plus the soft Dice loss
+  of the trail (see :mod:`model_zoo.benchmark._optim`: without it a model
+  from random weights predicts no trail at all for its first 120–200 steps),
+  and validation that keeps the best model.
 
 This module imports nothing heavy: parsers read its defaults.
 """
@@ -39,6 +42,7 @@ class Recipe:
         weight_decay: on weights only.
         crop: ``(width, height)`` random crops, or ``None``: whole frames.
         schedule: ``poly`` or ``constant``.
+        dice_weight: weight of the Dice term beside the cross-entropy (0: none).
     """
 
     name: str
@@ -50,6 +54,7 @@ class Recipe:
     weight_decay: float = 1e-4
     crop: tuple[int, int] | None = None
     schedule: Literal["poly", "constant"] = "poly"
+    dice_weight: float = 0.0
 
     def settings(self) -> dict[str, Any]:
         """The ``TrainConfig`` keyword arguments of this recipe."""
@@ -61,6 +66,7 @@ class Recipe:
             "weight_decay": self.weight_decay,
             "crop": self.crop,
             "schedule": self.schedule,
+            "dice_weight": self.dice_weight,
         }
 
 
@@ -75,11 +81,13 @@ PAPER_RECIPE: Final = Recipe(
 
 CPU_RECIPE: Final = Recipe(
     name="cpu",
-    description="tiny models from random weights on a CPU: whole frames, AdamW lr 0.002, batch 8",
+    description="tiny models from random weights on a CPU: whole frames, AdamW lr 0.002, "
+    "batch 8, cross-entropy + Dice",
     tiny=True,
     optimizer="adamw",
     lr=0.002,
     batch_size=8,
+    dice_weight=1.0,
 )
 
 #: ``--recipe`` choices.

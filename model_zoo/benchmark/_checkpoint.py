@@ -39,6 +39,7 @@ _RESUME_KEYS = (
     "seed",
     "lr",
     "optimizer",
+    "dice_weight",
     "momentum",
     "weight_decay",
     "schedule",

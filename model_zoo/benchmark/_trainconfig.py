@@ -57,6 +57,9 @@ class TrainConfig:
         optimizer: ``sgd`` (the paper's SGD with momentum) or ``adamw`` (AdamW with
             torch's default betas; ``momentum`` is then unused): see :mod:`._optim`.
         momentum: SGD momentum (paper: SGDM; 0.9).
+        dice_weight: add this times the soft Dice loss of the trail to the
+            cross-entropy (:func:`._optim.segmentation_loss`; 0: cross-entropy alone,
+            the paper's).
         weight_decay: L2 weight decay (not stated in the paper; DMNet's 1e-4).
         schedule: ``poly`` (``lr·(1 − t/T)^poly_power`` over the run's T steps,
             ``torch.optim.lr_scheduler.PolynomialLR``) or ``constant``.
@@ -115,6 +118,7 @@ class TrainConfig:
     lr: float = 0.001
     optimizer: Literal["sgd", "adamw"] = "sgd"
     momentum: float = 0.9
+    dice_weight: float = 0.0
     weight_decay: float = 1e-4
     schedule: Literal["poly", "constant"] = "poly"
     poly_power: float = 0.9
@@ -155,6 +159,10 @@ class TrainConfig:
             (self.weight_decay >= 0, f"weight decay must be >= 0, got {self.weight_decay}"),
             (self.schedule in ("poly", "constant"), f"unknown schedule {self.schedule!r}"),
             (self.optimizer in ("sgd", "adamw"), f"unknown optimizer {self.optimizer!r}"),
+            (
+                self.dice_weight >= 0 and math.isfinite(self.dice_weight),
+                f"dice weight must be >= 0, got {self.dice_weight}",
+            ),
             (self.num_workers >= 0, "num_workers must be >= 0"),
             (self.checkpoint_every >= 0, "checkpoint_every must be >= 0"),
             (self.limit is None or self.limit >= 1, "limit must be at least 1"),

@@ -437,7 +437,7 @@ def training_curves(
             ax.axvline(best_step, color="#CC79A7", ls="--", lw=1.2, label=f"best: step {best_step}")
         ax.set_xlabel("optimiser step")
         ax.grid(True, alpha=0.3)
-    ax_loss.set_ylabel("cross-entropy (nats / pixel)")
+    ax_loss.set_ylabel("loss (nats / pixel; training: + Dice if weighted)")
     ax_loss.set_title("Loss", fontsize=9)
     ax_iou.set_ylabel("validation IoU (%)")
     ax_iou.set_title("Validation IoU per illumination level (pooled pixels)", fontsize=9)
@@ -484,7 +484,7 @@ def learning_curves(
         best = log.get("best_step")
         if best is not None and best in steps:
             ax_iou.plot([best], [iou[steps.index(best)]], "*", color=colour, ms=11)
-    ax_loss.set_ylabel("training cross-entropy (nats / pixel, smoothed)")
+    ax_loss.set_ylabel("training loss (smoothed)")
     ax_iou.set_ylabel("validation IoU (%), overall")
     ax_iou.set_title("Validation IoU (★: the kept model)", fontsize=9)
     ax_loss.set_title("Training loss", fontsize=9)

@@ -49,7 +49,6 @@ from typing import Any
 
 import torch
 import torch.distributed as tdist
-import torch.nn.functional as F
 from torch import Tensor, nn
 from tqdm import tqdm
 
@@ -66,10 +65,9 @@ from ._checkpoint import (
 )
 from ._distributed import DistEnv, barrier, init_process_group, mean_over_ranks
 from ._errors import CheckpointError, TrainingError
-from ._optim import build_optimizer, build_scheduler
+from ._optim import build_optimizer, build_scheduler, segmentation_loss
 from ._trainconfig import TrainConfig, TrainResult
 from ._validation import ValHistory, Watch, log_fields, resolve_validation
-from .metrics import IGNORE_INDEX
 
 __all__ = [
     "CHECKPOINT_VERSION",
@@ -231,13 +229,6 @@ def _autocast(policy: AmpPolicy, device: torch.device) -> contextlib.AbstractCon
 
 
 # -- the loop ---------------------------------------------------------------------------------
-
-
-def _loss(logits: Tensor, mask: Tensor) -> Tensor:
-    if not bool((mask != IGNORE_INDEX).any()):
-        # an unlabelled batch: a zero that still touches every parameter (DDP sync)
-        return logits.sum() * 0.0
-    return F.cross_entropy(logits, mask, ignore_index=IGNORE_INDEX)
 
 
 def _epoch_batches(
@@ -422,7 +413,7 @@ def _step(
     torch.manual_seed(_sample_seed(cfg.seed + 7 * dist.rank, run.step, 2**20))
     with _autocast(precision, device):
         logits = net(batch)
-        loss = _loss(logits, mask)
+        loss = segmentation_loss(logits, mask, cfg.dice_weight)
     run.optimizer.zero_grad(set_to_none=True)
     # a disabled scaler (CPU, bfloat16) passes the loss and the step through unchanged
     run.scaler.scale(loss).backward()  # type: ignore[no-untyped-call]

@@ -707,10 +707,35 @@ def test_train_cli_recipes_fill_what_the_command_line_leaves_out(tmp_path):
     _apply_recipe(paper)
     assert (paper.optimizer, paper.lr, paper.batch_size, paper.tiny) == ("sgd", 0.001, 40, False)
     assert (paper.weight_decay, paper.schedule, paper.crop) == (1e-4, "poly", None)
+    assert paper.dice_weight == 0.0
     cpu = parse([*base, "--recipe", "cpu", "--lr", "0.01", "--crop", "64x32"])
     _apply_recipe(cpu)
-    assert (cpu.optimizer, cpu.batch_size, cpu.tiny) == ("adamw", 8, True)
+    assert (cpu.optimizer, cpu.batch_size, cpu.tiny, cpu.dice_weight) == ("adamw", 8, True, 1.0)
     assert (cpu.lr, cpu.crop) == (0.01, (64, 32))  # given on the command line: kept
     # the recipe's settings are TrainConfig fields and make a valid config
     for recipe in (PAPER_RECIPE, CPU_RECIPE):
         TrainConfig(model=SMALL, data="repo", out=tmp_path, **recipe.settings()).validated()
+
+
+def test_dice_term_of_the_loss():
+    import torch.nn.functional as F
+
+    from model_zoo.benchmark._optim import dice_loss, segmentation_loss
+    from model_zoo.benchmark.metrics import IGNORE_INDEX
+
+    mask = torch.tensor([[[0, 1], [1, IGNORE_INDEX]]])
+    sure = torch.stack([(mask != 1).float(), (mask == 1).float()], 1) * 40.0 - 20.0
+    # confident and right: Dice ~ 0 (the +1 smoothing aside); confident and wrong: ~ 1
+    assert float(dice_loss(sure, mask)) == pytest.approx(0.0, abs=1e-6)
+    # (one background pixel called trail: Σp = 1, Σt = 2, Σpt = 0)
+    assert float(dice_loss(-sure, mask)) == pytest.approx(1.0 - 1.0 / 4.0, abs=1e-6)
+    # the ignored pixel does not count, whatever the logits say there
+    other = sure.clone()
+    other[0, :, 1, 1] = torch.tensor([-20.0, 20.0])
+    assert float(dice_loss(other, mask)) == pytest.approx(float(dice_loss(sure, mask)))
+    logits = torch.randn(2, 2, 3, 4, generator=torch.Generator().manual_seed(0))
+    target = torch.randint(0, 2, (2, 3, 4), generator=torch.Generator().manual_seed(1))
+    ce = F.cross_entropy(logits, target)
+    assert torch.equal(segmentation_loss(logits, target), ce)
+    both = segmentation_loss(logits, target, dice_weight=0.5)
+    assert float(both) == pytest.approx(float(ce + 0.5 * dice_loss(logits, target)))
