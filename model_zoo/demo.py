@@ -132,11 +132,12 @@ def _training_args(p: argparse.ArgumentParser) -> None:
     )
 
 
-#: Demo training length in passes over its ~170 training frames (the CPU recipe's whole
-#: frames at 320x180); validation after each keeps the best epoch's model.
-_DEMO_EPOCHS = 12
+#: Demo training length in passes over its 165 training frames (~120 steps of the CPU recipe's
+#: whole 320x180 frames): what four models fit in the demo's 10 minutes on 2 cores; the
+#: validation after each epoch keeps the best one's model.
+_DEMO_EPOCHS = 6
 #: Validation frames scored after each epoch (of ~90, evenly spread: each light, each place).
-_DEMO_VAL_FRAMES = 45
+_DEMO_VAL_FRAMES = 30
 #: Seconds per sequence: TOMD's 0.2 m/s over a 20 m route, one frame a second.
 _DEMO_DURATION_S = 100.0
 #: The demo world's LiDAR and camera rate: TOMD's key frames (one in ten of 10 Hz).
