@@ -698,7 +698,8 @@ def test_training_curves_figure(tmp_path):
 
 
 def test_train_cli_recipes_fill_what_the_command_line_leaves_out(tmp_path):
-    from model_zoo.cli import _apply_recipe, build_parser
+    from model_zoo._train_args import apply_recipe as _apply_recipe
+    from model_zoo.cli import build_parser
     from model_zoo.recipes import CPU_RECIPE, PAPER_RECIPE
 
     parse = build_parser().parse_args
