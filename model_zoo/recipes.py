@@ -22,7 +22,7 @@ This module imports nothing heavy: parsers read its defaults.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any, Final, Literal
 
 __all__ = ["CPU_RECIPE", "PAPER_RECIPE", "RECIPES", "Recipe"]
@@ -57,17 +57,12 @@ class Recipe:
     dice_weight: float = 0.0
 
     def settings(self) -> dict[str, Any]:
-        """The ``TrainConfig`` keyword arguments of this recipe."""
-        return {
-            "tiny": self.tiny,
-            "optimizer": self.optimizer,
-            "lr": self.lr,
-            "batch_size": self.batch_size,
-            "weight_decay": self.weight_decay,
-            "crop": self.crop,
-            "schedule": self.schedule,
-            "dice_weight": self.dice_weight,
-        }
+        """The ``TrainConfig`` keyword arguments of this recipe (every field but the names)."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name not in _LABELS}
+
+
+#: The fields of a :class:`Recipe` that name it rather than set anything.
+_LABELS: Final = ("name", "description")
 
 
 PAPER_RECIPE: Final = Recipe(

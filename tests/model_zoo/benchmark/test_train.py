@@ -41,6 +41,20 @@ def _cfg(repo, out, **over):
     return TrainConfig(**base)
 
 
+class _Stop(Exception):
+    pass
+
+
+def _train_until_step_2(cfg):
+    """Train, and stop as a killed run would, right after step 2 (its checkpoint written)."""
+
+    def stop(step, _loss):
+        if step == 2:
+            raise _Stop
+
+    return train(cfg, on_step=stop)
+
+
 def test_tiny_run_lowers_the_loss(tiny_repo, tmp_path):
     # one fixed batch, no augmentation, no weight decay: the loss must fall step after step
     res = train(
@@ -67,15 +81,8 @@ def test_resume_continues_from_the_checkpoint(tiny_repo, tmp_path):
     aug = dict(hflip=True, gain=(0.8, 1.2), max_steps=4, checkpoint_every=1)
     full = train(_cfg(tiny_repo, tmp_path / "full", **aug))
 
-    class Stop(Exception):
-        pass
-
-    def stop(step, _loss):
-        if step == 2:
-            raise Stop
-
-    with pytest.raises(Stop):
-        train(_cfg(tiny_repo, tmp_path / "cut", **aug), on_step=stop)
+    with pytest.raises(_Stop):
+        _train_until_step_2(_cfg(tiny_repo, tmp_path / "cut", **aug))
     ckpt = torch.load(tmp_path / "cut" / "checkpoints" / "last.pt", weights_only=True)
     assert ckpt["step"] == 2
     assert ckpt["scheduler"]["last_epoch"] == 2
@@ -561,15 +568,8 @@ def test_patience_stops_early_and_resume_keeps_the_history(tiny_repo, tmp_path):
     assert log["steps"] == full.steps
     assert not _same_weights(_state(full.model_dir), _state(full.last_dir))
 
-    class Stop(Exception):
-        pass
-
-    def stop(step, _loss):
-        if step == 2:
-            raise Stop
-
-    with pytest.raises(Stop):
-        train(_val_cfg(tiny_repo, tmp_path / "cut", **over), on_step=stop)
+    with pytest.raises(_Stop):
+        _train_until_step_2(_val_cfg(tiny_repo, tmp_path / "cut", **over))
     ckpt = torch.load(tmp_path / "cut" / "checkpoints" / "last.pt", weights_only=True)
     assert [e["step"] for e in ckpt["validation"]] == [1, 2]
     assert ckpt["best_step"] is not None
