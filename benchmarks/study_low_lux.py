@@ -103,7 +103,7 @@ HERE = Path(__file__).resolve().parent
 DEFAULT_RESULTS = HERE / "results" / "study_low_lux.json"
 DEFAULT_WORK = HERE / "out" / "study_low_lux"
 #: Optimiser steps per run (the CPU recipe on this world: see the module docstring).
-STEPS = 1500
+STEPS = 1000
 #: Student's t (two-sided 95 %) by degrees of freedom, for the seed intervals.
 _T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571}
 
@@ -319,9 +319,43 @@ def _load(path: Path) -> dict[str, Any]:
 
 def _save(path: Path, data: dict[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
     tmp.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
     os.replace(tmp, path)
+
+
+def _record(path: Path, data: dict[str, Any], key: str | None, rec: Any) -> dict[str, Any]:
+    """Add run ``key`` (``None``: none) to the results file and return what the file now holds.
+
+    Several processes (``--slot``) share one file: each write happens under a lock, on the
+    file as it is on disk, so that no process loses another's runs. The file's runs made with
+    other settings are never mixed in (the caller checked the settings at the start).
+    """
+    import fcntl
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        disk = _load(path)
+        if disk.get("settings") == data.get("settings"):
+            data.setdefault("runs", {}).update(
+                {k: v for k, v in disk.get("runs", {}).items() if k not in data["runs"]}
+            )
+        if key is not None:
+            data.setdefault("runs", {})[key] = rec
+        _save(path, data)
+    return data
+
+
+def _slot(text: str) -> tuple[int, int]:
+    """``I/N``: this process runs jobs I, I+N, I+2N, ... of the study's order (0 <= I < N)."""
+    try:
+        i, n = (int(v) for v in text.split("/"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--slot {text!r}: expected I/N, e.g. 0/2") from None
+    if not 0 <= i < n:
+        raise argparse.ArgumentTypeError(f"--slot {text!r}: needs 0 <= I < N")
+    return i, n
 
 
 def _cell(values: list[float], interval: bool = False) -> str:
@@ -473,6 +507,13 @@ def main() -> int:
     ap.add_argument(
         "--workers", type=int, default=1, help="decoding processes beside training (default 1)"
     )
+    ap.add_argument(
+        "--slot",
+        type=_slot,
+        default=(0, 1),
+        help="I/N: run every N-th job from the I-th, so that N processes (one per core, "
+        "each with --threads 1) share one study and one results file (default 0/1: all)",
+    )
     ap.add_argument("--fresh", action="store_true", help="discard results made with other settings")
     ap.add_argument("--table", action="store_true", help="print the table of --results and stop")
     ap.add_argument("--prepare", action="store_true", help="build the world and splits, then stop")
@@ -559,13 +600,13 @@ def main() -> int:
         info["test_lux_min_median_max"] = _lux_by_split(repo)
         data.setdefault("protocols", {})[protocol] = info
         print(f"{protocol}: {json.dumps(info)}")
-    _save(args.results, data)
+    data = _record(args.results, data, None, None)
     if args.prepare:
         return 0
-    runs = data.setdefault("runs", {})
-    for protocol, name, seed in _jobs(protocols, rows, seeds, known):
+    slot, slots = args.slot
+    for protocol, name, seed in _jobs(protocols, rows, seeds, known)[slot::slots]:
         key = f"{protocol}/{name}/{seed}"
-        if key in runs:
+        if key in _record(args.results, data, None, None)["runs"]:
             continue
         repo = repos[protocol]
         per_level = data["protocols"][protocol]["frames_per_level"]
@@ -596,8 +637,7 @@ def main() -> int:
             rec["shuffled"] = _score(run.model, repo, n, sizes, size)
         rec.update(_training_record(run, repo, size, args.train_limit))
         rec["seconds"] = round(time.perf_counter() - t1, 1)
-        runs[key] = rec
-        _save(args.results, data)
+        data = _record(args.results, data, key, rec)
         print(
             f"{key}: "
             + ", ".join(f"{k} {rec['iou'][k]:.1f}" for k in LEVELS)
