@@ -422,6 +422,74 @@ def table(data: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _late_gain(run: dict[str, Any]) -> float:
+    """Points of validation IoU (overall, best so far) gained in the run's last 20 % of steps."""
+    curve = [(e["step"], e["iou"].get("overall")) for e in run.get("curve", [])]
+    curve = [(s, v) for s, v in curve if v is not None]
+    if not curve:
+        return float("nan")
+    cut = 0.8 * max(s for s, _ in curve)
+    early = [v for s, v in curve if s <= cut]
+    return max(v for _, v in curve) - (max(early) if early else 0.0)
+
+
+def _at_best(run: dict[str, Any], level: str) -> float:
+    """Validation IoU at ``level`` of the checkpoint the run kept (its best step)."""
+    for e in run.get("curve", []):
+        if e["step"] == run.get("best_step") and e["iou"].get(level) is not None:
+            return float(e["iou"][level])
+    return float("nan")
+
+
+def evidence(data: dict[str, Any]) -> str:
+    """The recipe's evidence per protocol and row (issue 25's four figures), as Markdown.
+
+    Train IoU: the kept model on ``--train-limit`` of its own training frames. Late gain:
+    validation IoU (overall) the best-so-far curve gained in the last 20 % of the steps,
+    the largest over seeds. Val medium: validation IoU at medium light at the kept step.
+    Test sd: the largest seed-to-seed sd of the test IoU over the levels.
+    """
+    lines: list[str] = []
+    for protocol in PROTOCOLS:
+        rows: dict[str, list[dict[str, Any]]] = {}
+        for key, run in data.get("runs", {}).items():
+            proto, name, _ = key.split("/")
+            if proto == protocol:
+                rows.setdefault(name, []).append(run)
+        if not rows:
+            continue
+        lines += [
+            f"**{protocol}** — the recipe's evidence (goals: train ≥ 90, late gain < 1, "
+            "val medium ≥ 80, test sd ≤ 4)",
+            "",
+            "| model | seeds | train IoU | late gain | kept steps | val medium | test sd (max) |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for name in [r for r in (*TABLE_IV_ROWS, *DIAGNOSTIC_ROWS) if r in rows]:
+            rs = rows[name]
+            sds = [
+                statistics.stdev(v) if len(v) > 1 else float("nan")
+                for v in ([r["iou"][k] for r in rs if not math.isnan(r["iou"][k])] for k in LEVELS)
+            ]
+            steps = sorted(int(r["best_step"]) for r in rs if r.get("best_step") is not None)
+            gains = [g for g in map(_late_gain, rs) if not math.isnan(g)]
+            lines.append(
+                f"| {name} | {len(rs)} | {_cell([r.get('train_iou', math.nan) for r in rs])} | "
+                + (f"{max(gains):.1f}" if gains else "–")
+                + " | "
+                + ("–" if not steps else f"{steps[0]}–{steps[-1]}")
+                + f" | {_cell([_at_best(r, 'medium') for r in rs])} | "
+                + (
+                    "–"
+                    if all(math.isnan(v) for v in sds)
+                    else f"{max(v for v in sds if not math.isnan(v)):.1f}"
+                )
+                + " |"
+            )
+        lines.append("")
+    return "\n".join(lines)
+
+
 def _jobs(
     protocols: list[str], rows: list[str] | None, seeds: list[int], known: set[str]
 ) -> list[tuple[str, str, int]]:
@@ -533,6 +601,7 @@ def main() -> int:
     data = _load(args.results)
     if args.table:
         print(table(data))
+        print(evidence(data))
         return 0
     settings = _settings(args)
     if data and data.get("settings") != settings:
@@ -646,6 +715,7 @@ def main() -> int:
         )
     print()
     print(table(data))
+    print(evidence(data))
     return 0
 
 
