@@ -5,7 +5,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 bash scripts/browser.sh
-.venv/bin/ruff check tomd_datasets model_zoo tests benchmarks
-.venv/bin/ruff format --check tomd_datasets model_zoo tests benchmarks
+.venv/bin/ruff check tomd_datasets model_zoo tests benchmarks hubconf.py
+.venv/bin/ruff format --check tomd_datasets model_zoo tests benchmarks hubconf.py
 .venv/bin/mypy
 .venv/bin/python -m pytest -n 2 -q "$@"
