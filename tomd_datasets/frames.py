@@ -1,7 +1,16 @@
-"""Frames on the LiDAR clock, with every LiDAR message accounted for.
+"""Frames on one sensor's clock, with every message of that sensor accounted for.
 
-The LiDAR (10 Hz) is the master clock: each cloud becomes one :class:`Frame`,
-or is dropped with a named :class:`DropReason`. For each cloud at time t:
+A frame clock (:data:`Clock`) is the stream whose every message becomes one
+:class:`Frame`, or is dropped with a named :class:`DropReason`:
+
+- ``clock="lidar"`` (the default, conversion's): each LiDAR sweep (10 Hz);
+- ``clock="camera"``: each left image, for recordings without a LiDAR (most
+  robots' bags) or whose reference is the camera. The LiDAR is then matched
+  like any other stream: the sweep nearest in time within ``lidar_ns``,
+  required only where ``require`` names it (a frame without one has
+  ``sweep = None``).
+
+For each clock message at time t:
 
 - left (and right) image: the nearest in time within ``image_ns`` (default 50 ms);
 - lux: linearly interpolated between the samples around t when both lie within
@@ -17,27 +26,29 @@ report counts how often. Streaming: samples are buffered only over a window of
 ``max tolerance + lookahead_ns`` around the frames being assembled, so memory
 does not grow with the recording's length. Samples are decoded only when used.
 
-:class:`FrameReport` holds, per source, the LiDAR messages read, kept and
+:class:`FrameReport` holds, per source, the clock's messages read, kept and
 dropped by reason; ``kept + dropped == read`` always (checked on construction
-of the summary). Annotations are matched to frames by
+of the summary). :func:`frame_clock` picks a recording's clock: the LiDAR's
+where it has one, else the camera's. Annotations are matched to frames by
 :func:`match_annotations`, which reports those that match no frame.
 
 The sample buffers and the interpolation live in :mod:`._frame_samples`, the
-annotation matching in :mod:`._annotations` (its names re-exported here).
+books (clocks, drop reasons, :class:`FrameReport`) in :mod:`._frame_report`,
+the annotation matching in :mod:`._annotations` (their names re-exported here).
 """
 
 from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass, field, replace
-from enum import StrEnum
-from typing import Any
+from dataclasses import dataclass, replace
+from typing import Any, TypeVar
 
 import numpy as np
 import numpy.typing as npt
 
 from tomd_datasets._annotations import AnnotationMatch, match_annotations
+from tomd_datasets._frame_report import CLOCK_STREAMS, CLOCKS, Clock, DropReason, FrameReport
 from tomd_datasets._frame_samples import SampleBuffer, cmd_at, imu_at, lux_at
 from tomd_datasets.errors import ConfigError, DecodeError, FrameError, StreamError
 from tomd_datasets.sources.base import Source
@@ -52,41 +63,30 @@ from tomd_datasets.sources.records import (
 )
 
 __all__ = [
+    "CLOCKS",
+    "CLOCK_STREAMS",
     "AnnotationMatch",
+    "Clock",
     "DropReason",
     "Frame",
     "FrameReport",
     "FrameTolerances",
     "assemble_frames",
+    "frame_clock",
     "match_annotations",
 ]
 
 _MS = 1_000_000
 
 
-class DropReason(StrEnum):
-    """Why a LiDAR message did not become a frame."""
-
-    DUPLICATE_TIMESTAMP = "duplicate timestamp"
-    TIMESTAMP_BACKWARDS = "timestamp went backwards"
-    CORRUPT_CLOUD = "corrupt point cloud"
-    NO_LEFT_IMAGE = "no left image in tolerance"
-    CORRUPT_LEFT_IMAGE = "corrupt left image"
-    NO_RIGHT_IMAGE = "no right image in tolerance"
-    CORRUPT_RIGHT_IMAGE = "corrupt right image"
-    NO_LUX = "no lux in tolerance"
-    NO_GNSS = "no GNSS fix in tolerance"
-    NO_IMU = "no IMU around frame time"
-    NO_CMD_VEL = "no recent cmd_vel"
-    CORRUPT_PAYLOAD = "corrupt payload"
-
-
 @dataclass(frozen=True)
 class FrameTolerances:
-    """How far in time each stream may be from the LiDAR frame (all in ns).
+    """How far in time each stream may be from the frame's clock message (all in ns).
 
     Attributes:
         image_ns: left/right image nearest within (default 50 ms, half a 10 Hz period).
+        lidar_ns: on the camera clock, the LiDAR sweep nearest within (default 50 ms,
+            half a 10 Hz period).
         lux_ns: lux samples used within (default 200 ms).
         lux_mode: ``interpolate`` (default) or ``nearest``.
         gnss_ns: GNSS nearest within (default 250 ms; the F9P runs up to 20 Hz).
@@ -94,7 +94,9 @@ class FrameTolerances:
         cmd_vel_max_age_ns: oldest teleop command still held (default 1 s).
         lookahead_ns: extra reading ahead, for sources whose order is by receive
             time rather than by stamp (default 500 ms).
-        require: streams a frame must have; others may be ``None``.
+        require: streams a frame must have; others may be ``None``. The clock's own
+            stream is always among them; the default (LiDAR and left image) makes
+            camera-clock frames only where a sweep lies within ``lidar_ns``.
     """
 
     image_ns: int = 50 * _MS
@@ -105,22 +107,35 @@ class FrameTolerances:
     cmd_vel_max_age_ns: int = 1000 * _MS
     lookahead_ns: int = 500 * _MS
     require: frozenset[Stream] = frozenset({Stream.LIDAR, Stream.LEFT})
+    lidar_ns: int = 50 * _MS
 
-    def validated(self) -> FrameTolerances:
-        for name in ("image_ns", "lux_ns", "gnss_ns", "imu_gap_ns", "cmd_vel_max_age_ns"):
+    def validated(self, clock: Clock = "lidar") -> FrameTolerances:
+        """Self, checked for frames on ``clock``.
+
+        Raises:
+            ConfigError: a negative tolerance, an unknown ``lux_mode`` or clock, or a
+                ``require`` without the clock's own stream.
+        """
+        for name in ("image_ns", "lidar_ns", "lux_ns", "gnss_ns", "imu_gap_ns"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"tolerance {name} must be >= 0")
-        if self.lookahead_ns < 0:
-            raise ConfigError("lookahead_ns must be >= 0")
+        for name in ("cmd_vel_max_age_ns", "lookahead_ns"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must be >= 0")
         if self.lux_mode not in ("interpolate", "nearest"):
             raise ConfigError(f"lux_mode must be interpolate or nearest, not {self.lux_mode!r}")
-        if Stream.LIDAR not in self.require:
-            raise ConfigError("the LiDAR is the frame clock and is always required")
+        if clock not in CLOCK_STREAMS:
+            raise ConfigError(f"clock must be {' or '.join(CLOCKS)}, not {clock!r}")
+        if CLOCK_STREAMS[clock] not in self.require:
+            raise ConfigError(
+                f"the {CLOCK_STREAMS[clock]} stream is the frame clock and is always required"
+            )
         return self
 
     def stream_ns(self, stream: Stream) -> int:
         """How far from a frame's time ``stream`` is looked at."""
         return {
+            Stream.LIDAR: self.lidar_ns,
             Stream.LEFT: self.image_ns,
             Stream.RIGHT: self.image_ns,
             Stream.LUX: self.lux_ns,
@@ -132,22 +147,23 @@ class FrameTolerances:
     @property
     def future_ns(self) -> int:
         """How far past a frame's time a stream can still match (cmd_vel only looks back)."""
-        return max(self.image_ns, self.lux_ns, self.gnss_ns, self.imu_gap_ns)
+        return max(self.image_ns, self.lidar_ns, self.lux_ns, self.gnss_ns, self.imu_gap_ns)
 
     @property
     def horizon_ns(self) -> int:
         """How far from a frame's time any stream is looked at."""
-        return max(
-            self.image_ns, self.lux_ns, self.gnss_ns, self.imu_gap_ns, self.cmd_vel_max_age_ns
-        )
+        return max(self.future_ns, self.cmd_vel_max_age_ns)
 
 
 @dataclass
 class Frame:
-    """One LiDAR sweep with everything matched to it (units as in ``records``).
+    """One message of the clock with everything matched to it (units as in ``records``).
 
-    ``index`` counts the sequence's LiDAR messages from 0 (dropped ones included),
-    so it identifies the sweep in the recording whatever was dropped.
+    On the LiDAR clock a frame is a sweep; on the camera clock, a left image
+    (``timestamp_ns == left_timestamp_ns``), with the nearest sweep where one
+    was in tolerance (``sweep``, else ``None``). ``index`` counts the
+    sequence's messages of the clock from 0 (dropped ones included), so it
+    identifies the sweep (or image) in the recording whatever was dropped.
     ``left_image`` / ``right_image`` carry the images' sizes, their recorded
     bytes where those decode to exactly the pixels (``left_encoded``: a
     released 8-bit colour PNG, a bag's ``CompressedImage``), and the pixels
@@ -158,9 +174,11 @@ class Frame:
     sequence: str
     index: int
     timestamp_ns: int
-    cloud: PointCloud
     left_image: CameraImage
     left_timestamp_ns: int
+    sweep: PointCloud | None = None
+    lidar_timestamp_ns: int | None = None
+    clock: Clock = "lidar"
     right_image: CameraImage | None = None
     right_timestamp_ns: int | None = None
     lux: float | None = None
@@ -168,6 +186,20 @@ class Frame:
     gnss_timestamp_ns: int | None = None
     imu: ImuReading | None = None
     cmd_vel: Twist | None = None
+
+    @property
+    def cloud(self) -> PointCloud:
+        """The LiDAR sweep.
+
+        Raises:
+            FrameError: a camera-clock frame without one (see ``sweep``).
+        """
+        if self.sweep is None:
+            raise FrameError(
+                f"{self.sequence}: frame {self.index} (camera clock, {self.timestamp_ns}) "
+                "has no LiDAR sweep"
+            )
+        return self.sweep
 
     @property
     def left(self) -> npt.NDArray[np.uint8]:
@@ -187,98 +219,6 @@ class Frame:
         return None if self.right_image is None else self.right_image.encoded
 
 
-@dataclass
-class FrameReport:
-    """The accounting of one source: ``kept + sum(dropped) == read``.
-
-    ``decodes`` counts, per stream, the decodes that worked (``ok``) and failed
-    (``failed``, with the ``first`` failure's message): a stream none of whose
-    messages decodes is not damaged data but the wrong data, and :meth:`check`
-    says so once instead of counting a drop per frame.
-    """
-
-    source: str
-    read: int = 0
-    kept: int = 0
-    dropped: dict[str, int] = field(default_factory=dict)
-    missing: dict[str, int] = field(default_factory=dict)
-    messages: dict[str, int] = field(default_factory=dict)
-    decode_errors: list[str] = field(default_factory=list)
-    decodes: dict[str, dict[str, Any]] = field(default_factory=dict)
-
-    def drop(self, reason: DropReason, detail: str | None = None) -> None:
-        self.dropped[reason.value] = self.dropped.get(reason.value, 0) + 1
-        if detail is not None and len(self.decode_errors) < 100:
-            self.decode_errors.append(detail)
-
-    def decoded(self, stream: Stream, error: DecodeError | None = None) -> None:
-        """Count one decode of ``stream``: it worked, or it raised ``error``."""
-        d = self.decodes.setdefault(stream.value, {"ok": 0, "failed": 0, "first": None})
-        if error is None:
-            d["ok"] += 1
-            return
-        d["failed"] += 1
-        if d["first"] is None:
-            d["first"] = str(error)
-
-    @property
-    def dropped_total(self) -> int:
-        return sum(self.dropped.values())
-
-    def check(self) -> None:
-        """Check the books of a whole sequence.
-
-        Raises:
-            DecodeError: every decode of a stream failed, naming the stream and the
-                first failure (its topic and cause).
-            FrameError: the books do not balance (a bug, never expected).
-        """
-        if self.kept + self.dropped_total != self.read:
-            raise FrameError(
-                f"{self.source}: accounting broken: kept {self.kept} + dropped "
-                f"{self.dropped_total} != read {self.read}"
-            )
-        for stream, d in sorted(self.decodes.items()):
-            if d["failed"] and not d["ok"]:
-                raise DecodeError(
-                    f"{self.source}: no {stream} message decodes ({d['failed']} tried, none "
-                    f"worked); the first: {d['first']}"
-                )
-
-    def merge(self, other: FrameReport) -> FrameReport:
-        """Sum of two reports of the same source (shards of one sequence)."""
-        out = FrameReport(self.source, self.read + other.read, self.kept + other.kept)
-        for src in (self.dropped, other.dropped):
-            for k, v in src.items():
-                out.dropped[k] = out.dropped.get(k, 0) + v
-        for src in (self.missing, other.missing):
-            for k, v in src.items():
-                out.missing[k] = out.missing.get(k, 0) + v
-        for src in (self.messages, other.messages):
-            for k, v in src.items():
-                out.messages[k] = out.messages.get(k, 0) + v
-        out.decode_errors = (self.decode_errors + other.decode_errors)[:100]
-        for tally in (self.decodes, other.decodes):
-            for k, counts in tally.items():
-                d = out.decodes.setdefault(k, {"ok": 0, "failed": 0, "first": None})
-                d["ok"] += int(counts["ok"])
-                d["failed"] += int(counts["failed"])
-                d["first"] = d["first"] or counts["first"]
-        return out
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "source": self.source,
-            "lidar_read": self.read,
-            "kept": self.kept,
-            "dropped": dict(sorted(self.dropped.items())),
-            "missing_optional": dict(sorted(self.missing.items())),
-            "messages": dict(sorted(self.messages.items())),
-            "decode_errors": list(self.decode_errors),
-            "decodes": {k: dict(v) for k, v in sorted(self.decodes.items())},
-        }
-
-
 # -- assembly -------------------------------------------------------------------------------
 
 #: Per image stream: the reasons for a frame without it, and for one whose image is damaged.
@@ -286,6 +226,8 @@ _IMAGE_REASONS = (
     (Stream.LEFT, DropReason.NO_LEFT_IMAGE, DropReason.CORRUPT_LEFT_IMAGE),
     (Stream.RIGHT, DropReason.NO_RIGHT_IMAGE, DropReason.CORRUPT_RIGHT_IMAGE),
 )
+#: On the camera clock, the LiDAR's reasons: none in tolerance, a damaged sweep.
+_LIDAR_REASONS = (DropReason.NO_LIDAR, DropReason.CORRUPT_CLOUD)
 #: Per other stream: the reason for a frame without it, where ``require`` names it.
 _OPTIONAL_REASONS = {
     Stream.LUX: DropReason.NO_LUX,
@@ -296,11 +238,15 @@ _OPTIONAL_REASONS = {
 
 #: An image matched to a frame, with its stamp.
 _Stamped = tuple[CameraImage, int]
+#: A sweep matched to a frame, with its stamp.
+_Swept = tuple[PointCloud, int]
+
+_T = TypeVar("_T")
 
 
 @dataclass(frozen=True)
 class _Drop:
-    """A cloud that does not become a frame: why, and the decode failure where one is."""
+    """A clock message that does not become a frame: why, and the decode failure if any."""
 
     reason: DropReason
     detail: str | None = None
@@ -325,15 +271,35 @@ def _tallied(sample: Sample, rep: FrameReport) -> Sample:
     return replace(sample, decode=counted(sample.decode), encoded=encoded)
 
 
+def _have(source: Source) -> str:
+    """What ``source`` holds, in words (for errors)."""
+    return "; ".join(f"{t.topic} ({t.msgtype})" for t in source.topics) or "nothing"
+
+
 def _check_required(source: Source, tol: FrameTolerances) -> None:
     """Raise StreamError when ``source`` lacks a stream of ``tol.require``."""
     absent = [s for s in Stream if s in tol.require and s not in source.resolved]
     if absent:
-        have = "; ".join(f"{t.topic} ({t.msgtype})" for t in source.topics)
         raise StreamError(
             f"{source.name}: frames need {' and '.join(str(s) for s in absent)}, which the "
-            f"source does not have; it contains: {have or 'nothing'}"
+            f"source does not have; it contains: {_have(source)}"
         )
+
+
+def frame_clock(source: Source) -> Clock:
+    """The clock an open ``source``'s frames can run on: the LiDAR's where it has one,
+    else the left camera's.
+
+    Raises:
+        StreamError: it has neither, naming what it holds.
+    """
+    for clock in CLOCKS:
+        if CLOCK_STREAMS[clock] in source.resolved:
+            return clock
+    raise StreamError(
+        f"{source.name}: frames need a lidar or a left camera stream, and it has neither; "
+        f"it contains: {_have(source)}"
+    )
 
 
 def _in_window(t: int, start_ns: int | None, stop_ns: int | None) -> bool:
@@ -345,22 +311,27 @@ def assemble_frames(
     sequence: str,
     tolerances: FrameTolerances | None = None,
     *,
+    clock: Clock = "lidar",
     report: FrameReport | None = None,
     start_ns: int | None = None,
     stop_ns: int | None = None,
     first_index: int = 0,
     lazy_images: bool = False,
 ) -> Iterator[Frame]:
-    """Yield the frames of an open ``source`` on the LiDAR clock.
+    """Yield the frames of an open ``source`` on ``clock``.
 
     Args:
         source: an open source (``with open_source(...) as src``).
         sequence: the sequence name stored in each frame.
-        tolerances: matching rules (defaults as documented in :class:`FrameTolerances`).
-        report: filled with the accounting as frames are produced.
-        start_ns, stop_ns: only LiDAR frames stamped in [start, stop) (a shard);
+        tolerances: matching rules (defaults as documented in :class:`FrameTolerances`;
+            on the camera clock of a recording without LiDAR, leave the LiDAR out
+            of ``require``).
+        clock: ``lidar`` (each sweep a frame) or ``camera`` (each left image).
+        report: filled with the accounting as frames are produced (its ``clock``
+            is set to ``clock``).
+        start_ns, stop_ns: only frames stamped in [start, stop) (a shard);
             other streams are read with a margin around the window.
-        first_index: index of the first LiDAR message of the window in the sequence.
+        first_index: index of the window's first message of the clock in the sequence.
         lazy_images: leave images whose recorded bytes passed their check
             (an 8-bit colour PNG: header and CRCs) undecoded until their pixels
             are asked for, for a writer that stores the bytes as they are. A
@@ -368,13 +339,14 @@ def assemble_frames(
             finds the damage; by default every image is decoded here.
 
     Raises:
-        ConfigError: invalid tolerances.
+        ConfigError: invalid tolerances or clock.
         StreamError: the source lacks a stream of ``tolerances.require``.
         SourceError: the source fails while reading (damaged bag).
     """
-    tol = (tolerances or FrameTolerances()).validated()
+    tol = (tolerances or FrameTolerances()).validated(clock)
     _check_required(source, tol)
     rep = report if report is not None else FrameReport(source.name)
+    rep.clock = clock
     # a window's frames look back as far as the horizon (cmd_vel's age) but ahead
     # only as far as future_ns; lookahead covers stamps that trail record times.
     # Past the window nothing further can match, and every byte read there is
@@ -382,7 +354,8 @@ def assemble_frames(
     read_start = None if start_ns is None else start_ns - tol.horizon_ns - tol.lookahead_ns
     read_stop = None if stop_ns is None else stop_ns + tol.future_ns + tol.lookahead_ns
     streams = [s for s in Stream if s in source.resolved]
-    asm = _Assembler(sequence, tol, rep, streams, first_index, lazy_images)
+    ticks = CLOCK_STREAMS[clock]
+    asm = _Assembler(sequence, tol, rep, streams, first_index, lazy_images, clock)
     watermark = -(2**63)
     for n, raw in enumerate(source.samples(streams, start_ns=read_start, stop_ns=read_stop)):
         sample = _tallied(raw, rep)
@@ -391,7 +364,7 @@ def assemble_frames(
             # the margin around a window is read by its neighbours too: count each
             # message in the one window its stamp lies in, so shard reports add up
             rep.messages[sample.stream.value] = rep.messages.get(sample.stream.value, 0) + 1
-        if sample.stream is Stream.LIDAR:
+        if sample.stream is ticks:
             if _in_window(t, start_ns, stop_ns):
                 asm.pending.append(sample)
         else:
@@ -399,7 +372,7 @@ def assemble_frames(
         watermark = max(watermark, t)
         yield from asm.flush(watermark - tol.lookahead_ns)
         if not asm.pending and n % 256 == 0:
-            # a stretch without LiDAR: keep only what a late cloud could still match
+            # a stretch without the clock: keep only what a late message could still match
             asm.prune(watermark - tol.lookahead_ns)
     yield from asm.flush(None)
     if start_ns is None and stop_ns is None:
@@ -407,7 +380,7 @@ def assemble_frames(
 
 
 class _Assembler:
-    """The state of one :func:`assemble_frames` run: buffers, waiting clouds, the clock."""
+    """The state of one :func:`assemble_frames` run: buffers, waiting clock messages, the clock."""
 
     def __init__(
         self,
@@ -417,83 +390,115 @@ class _Assembler:
         streams: Iterable[Stream],
         first_index: int,
         lazy_images: bool,
+        clock: Clock,
     ) -> None:
         self.sequence, self.tol, self.rep, self.lazy_images = sequence, tol, rep, lazy_images
-        self.buffers = {s: SampleBuffer() for s in streams}
+        self.clock = clock
+        ticks = CLOCK_STREAMS[clock]
+        self.buffers = {s: SampleBuffer() for s in streams if s is not ticks}
         self.pending: deque[Sample] = deque()
         self.index = first_index
         self.last_t: int | None = None
 
     def flush(self, limit: int | None) -> Iterator[Frame]:
-        """Frames of the waiting clouds that no sample read later can change (all: ``None``)."""
+        """Frames of the waiting messages that no sample read later can change (all: ``None``)."""
         pending = self.pending
         while pending and (limit is None or pending[0].timestamp_ns + self.tol.future_ns <= limit):
-            lidar = pending.popleft()
-            frame = self.frame(lidar)
+            clocked = pending.popleft()
+            frame = self.frame(clocked)
             if frame is not None:
                 yield frame
-            self.prune(pending[0].timestamp_ns if pending else lidar.timestamp_ns)
+            self.prune(pending[0].timestamp_ns if pending else clocked.timestamp_ns)
 
     def prune(self, oldest: int) -> None:
         """Forget the samples no frame at or after ``oldest`` can match."""
         for s, buf in self.buffers.items():
             buf.prune(oldest - self.tol.stream_ns(s), keep_last=s is Stream.CMD_VEL)
 
-    def frame(self, lidar: Sample) -> Frame | None:
-        """The frame of one cloud, or ``None`` with the drop counted in the report."""
+    def frame(self, clocked: Sample) -> Frame | None:
+        """The frame of one clock message, or ``None`` with the drop counted in the report."""
         index = self.index
         self.index = index + 1
         self.rep.read += 1
-        made = self._frame_or_drop(lidar, index)
+        made = self._frame_or_drop(clocked, index)
         if isinstance(made, _Drop):
             self.rep.drop(made.reason, made.detail)
             return None
-        if made.right_image is None:
-            self.rep.missing[Stream.RIGHT.value] = self.rep.missing.get(Stream.RIGHT.value, 0) + 1
+        for stream, value in ((Stream.LIDAR, made.sweep), (Stream.RIGHT, made.right_image)):
+            if value is None:
+                self.rep.missing[stream.value] = self.rep.missing.get(stream.value, 0) + 1
         self.rep.kept += 1
         return made
 
-    def _frame_or_drop(self, lidar: Sample, index: int) -> Frame | _Drop:
-        t = lidar.timestamp_ns
+    def _frame_or_drop(self, clocked: Sample, index: int) -> Frame | _Drop:
+        t = clocked.timestamp_ns
         last = self.last_t
         if last is not None and t == last:
             return _Drop(DropReason.DUPLICATE_TIMESTAMP)
         if last is not None and t < last:
             return _Drop(DropReason.TIMESTAMP_BACKWARDS)
         self.last_t = t
-        try:
-            cloud = lidar.value()
-        except DecodeError as err:
-            return _Drop(DropReason.CORRUPT_CLOUD, str(err))
-        images = _pick_images(self.buffers, t, self.tol, self.rep, self.lazy_images)
+        matched = self._sweep_and_left(clocked)
+        if isinstance(matched, _Drop):
+            return matched
+        sweep, left = matched
+        given = {} if left is None else {Stream.LEFT: left}
+        images = _pick_images(self.buffers, t, self.tol, self.rep, self.lazy_images, given)
         if isinstance(images, _Drop):
             return images
         optional = _optional_streams(self.buffers, t, self.tol, self.rep)
         if isinstance(optional, _Drop):
             return optional
-        return _build_frame(self.sequence, index, t, cloud, images, optional)
+        return _build_frame(self.sequence, index, t, self.clock, sweep, images, optional)
+
+    def _sweep_and_left(self, clocked: Sample) -> tuple[_Swept | None, _Stamped | None] | _Drop:
+        """The clock message's own value (the sweep, or the left image), and the sweep
+        matched to a camera-clock frame; ``None`` for what is matched later."""
+        t = clocked.timestamp_ns
+        if self.clock == "lidar":
+            try:
+                return (clocked.value(), t), None
+            except DecodeError as err:
+                return _Drop(DropReason.CORRUPT_CLOUD, str(err))
+        try:
+            left = (_checked_image(clocked, self.lazy_images), t)
+        except DecodeError as err:
+            return _Drop(DropReason.CORRUPT_LEFT_IMAGE, str(err))
+        buf, required = self.buffers.get(Stream.LIDAR), Stream.LIDAR in self.tol.require
+        sweep = _pick_nearest(
+            buf, t, self.tol.lidar_ns, required, _LIDAR_REASONS, self.rep, lambda s: s.value()
+        )
+        if isinstance(sweep, _Drop):
+            return sweep
+        return sweep, left
 
 
-def _pick_image(
+def _checked_image(sample: Sample, lazy_images: bool) -> CameraImage:
+    """The image of ``sample``, decoded now unless ``lazy_images`` (DecodeError if damaged)."""
+    img = sample.image()
+    if not lazy_images:
+        img.pixels  # noqa: B018 - decode now: a damaged image drops its frame here
+    return img
+
+
+def _pick_nearest(
     buf: SampleBuffer | None,
     t: int,
-    tol: FrameTolerances,
-    rep: FrameReport,
-    lazy_images: bool,
-    stream: Stream,
+    within_ns: int,
+    required: bool,
     reasons: tuple[DropReason, DropReason],
-) -> _Stamped | _Drop | None:
-    """The image of ``stream`` nearest t; ``None`` where it may be missing, else a drop."""
+    rep: FrameReport,
+    read: Callable[[Sample], _T],
+) -> tuple[_T, int] | _Drop | None:
+    """``read`` of the sample nearest t (with its stamp); ``None`` where the stream may be
+    missing (or damaged: the failure noted in ``rep``), else a drop for ``reasons``
+    (none within ``within_ns``, damaged)."""
     none_reason, bad_reason = reasons
-    cands = buf.nearest(t, tol.image_ns) if buf is not None else []
-    required = stream in tol.require
+    cands = buf.nearest(t, within_ns) if buf is not None else []
     if not cands:
         return _Drop(none_reason) if required else None
     try:
-        img = cands[0].image()
-        if not lazy_images:
-            img.pixels  # noqa: B018 - decode now: a damaged image drops its frame here
-        return (img, cands[0].timestamp_ns)
+        return (read(cands[0]), cands[0].timestamp_ns)
     except DecodeError as err:
         if required:
             return _Drop(bad_reason, str(err))
@@ -508,12 +513,22 @@ def _pick_images(
     tol: FrameTolerances,
     rep: FrameReport,
     lazy_images: bool,
+    given: dict[Stream, _Stamped],
 ) -> dict[Stream, _Stamped | None] | _Drop:
-    """The left and right images of the frame at t, or the drop of the first that fails."""
-    images: dict[Stream, _Stamped | None] = {}
+    """The left and right images of the frame at t (those not ``given``: the camera
+    clock's own), or the drop of the first that fails."""
+    images: dict[Stream, _Stamped | None] = dict(given)
     for stream, none_reason, bad_reason in _IMAGE_REASONS:
-        picked = _pick_image(
-            buffers.get(stream), t, tol, rep, lazy_images, stream, (none_reason, bad_reason)
+        if stream in given:
+            continue
+        picked = _pick_nearest(
+            buffers.get(stream),
+            t,
+            tol.image_ns,
+            stream in tol.require,
+            (none_reason, bad_reason),
+            rep,
+            lambda s: _checked_image(s, lazy_images),
         )
         if isinstance(picked, _Drop):
             return picked
@@ -549,7 +564,8 @@ def _build_frame(
     sequence: str,
     index: int,
     t: int,
-    cloud: PointCloud,
+    clock: Clock,
+    sweep: _Swept | None,
     images: dict[Stream, _Stamped | None],
     optional: dict[Stream, Any],
 ) -> Frame:
@@ -561,9 +577,11 @@ def _build_frame(
         sequence=sequence,
         index=index,
         timestamp_ns=t,
-        cloud=cloud,
         left_image=left[0],
         left_timestamp_ns=left[1],
+        sweep=None if sweep is None else sweep[0],
+        lidar_timestamp_ns=None if sweep is None else sweep[1],
+        clock=clock,
         right_image=right[0] if right else None,
         right_timestamp_ns=right[1] if right else None,
         lux=optional[Stream.LUX],

@@ -6,12 +6,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tomd_datasets.errors import ConfigError, DecodeError
+from tomd_datasets.errors import ConfigError, DecodeError, FrameError, StreamError
 from tomd_datasets.frames import (
     DropReason,
     FrameReport,
     FrameTolerances,
     assemble_frames,
+    frame_clock,
     match_annotations,
 )
 from tomd_datasets.sources import ImuReading, PointCloud, Sample, Stream, TopicInfo, Twist
@@ -282,6 +283,125 @@ def test_bad_tolerances():
         FrameTolerances(lux_mode="cubic").validated()
     with pytest.raises(ConfigError):
         FrameTolerances(require=frozenset({Stream.LEFT})).validated()
+
+
+# -- the camera clock ---------------------------------------------------------------------
+
+CAMERA_ONLY = FrameTolerances(require=frozenset({Stream.LEFT}))
+
+
+def test_camera_clock_without_lidar_makes_a_frame_of_every_left_image():
+    samples = [_s(Stream.LEFT, T0 + k * 66 * MS, _img(k)) for k in range(6)]  # 15 Hz
+    samples += [_s(Stream.LUX, T0 + k * 100 * MS, 10.0 * k) for k in range(5)]
+    src = ListSource(_sorted(samples))
+    assert frame_clock(src) == "camera"
+    rep = FrameReport("mem")
+    frames = list(assemble_frames(src, "seq", CAMERA_ONLY, clock="camera", report=rep))
+    assert [f.index for f in frames] == list(range(6))
+    assert [f.timestamp_ns for f in frames] == [T0 + k * 66 * MS for k in range(6)]
+    assert all(f.timestamp_ns == f.left_timestamp_ns for f in frames)
+    assert [int(f.left[0, 0, 0]) for f in frames] == list(range(6))
+    assert all(f.clock == "camera" and f.sweep is None for f in frames)
+    assert all(f.lidar_timestamp_ns is None for f in frames)
+    assert frames[1].lux == pytest.approx(6.6)  # interpolated at the image's time
+    with pytest.raises(FrameError, match="frame 0 .*has no LiDAR sweep"):
+        frames[0].cloud  # noqa: B018
+    assert rep.clock == "camera"
+    assert rep.missing == {s: 6 for s in ("lidar", "right", "gnss", "imu", "cmd_vel")}
+    d = rep.to_dict()
+    assert d["clock"] == "camera"
+    assert d["camera_read"] == d["kept"] == 6
+    assert "lidar_read" not in d
+
+
+def test_camera_clock_matches_the_nearest_sweep_and_may_require_it():
+    samples = [_s(Stream.LEFT, T0 + k * 50 * MS, _img(k)) for k in range(6)]  # 20 Hz
+    # sweeps at 10 Hz, 5 ms after every other image; the last one is missing
+    samples += [_s(Stream.LIDAR, T0 + k * 100 * MS + 5 * MS, _cloud(k)) for k in range(2)]
+    src = ListSource(_sorted(samples))
+    assert frame_clock(src) == "lidar"
+    rep = FrameReport("mem")
+    frames = list(assemble_frames(src, "seq", clock="camera", report=rep))  # LiDAR required
+    # images 0..3 have a sweep within 50 ms (45 ms at most); 4 and 5 do not
+    assert [f.index for f in frames] == [0, 1, 2, 3]
+    assert [f.cloud.points["x"][0] for f in frames] == [0, 0, 1, 1]
+    assert [f.lidar_timestamp_ns for f in frames] == [T0 + 5 * MS] * 2 + [T0 + 105 * MS] * 2
+    assert rep.dropped == {DropReason.NO_LIDAR.value: 2}
+    optional = list(assemble_frames(src, "seq", CAMERA_ONLY, clock="camera"))
+    assert [f.index for f in optional] == list(range(6))
+    assert [f.sweep is None for f in optional] == [False] * 4 + [True] * 2
+
+
+def test_camera_clock_drops_duplicates_and_damaged_images_and_counts_bad_sweeps():
+    samples = [
+        _s(Stream.LEFT, T0, _img(0)),
+        _s(Stream.LIDAR, T0 + 2 * MS, _cloud(0)),
+        _s(Stream.LEFT, T0, _img(1)),  # duplicate stamp
+        _bad(Stream.LEFT, T0 + 50 * MS),
+        _s(Stream.LEFT, T0 + 100 * MS, _img(3)),
+        _bad(Stream.LIDAR, T0 + 101 * MS),
+        _s(Stream.LEFT, T0 + 150 * MS, _img(4)),
+    ]
+    rep = FrameReport("mem")
+    frames = list(
+        assemble_frames(ListSource(samples), "seq", CAMERA_ONLY, clock="camera", report=rep)
+    )
+    assert [f.index for f in frames] == [0, 3, 4]
+    assert frames[0].cloud.points["x"][0] == 0
+    assert frames[1].sweep is None  # damaged, and not required: noted, the frame kept
+    assert any("bad lidar" in e for e in rep.decode_errors)
+    assert rep.dropped == {
+        DropReason.DUPLICATE_TIMESTAMP.value: 1,
+        DropReason.CORRUPT_LEFT_IMAGE.value: 1,
+    }
+    assert rep.kept + rep.dropped_total == rep.read == 5
+
+
+def test_camera_clock_windows_reproduce_the_whole_run():
+    samples = [_s(Stream.LEFT, T0 + k * 66 * MS, _img(k % 200)) for k in range(40)]
+    samples += [_s(Stream.LUX, T0 + k * 100 * MS + 40 * MS, float(k)) for k in range(27)]
+    src = ListSource(_sorted(samples))
+    whole = [
+        (f.index, f.timestamp_ns, f.lux)
+        for f in assemble_frames(src, "seq", CAMERA_ONLY, clock="camera")
+    ]
+    parts, total = [], FrameReport("mem", clock="camera")
+    for i0 in range(0, 40, 9):
+        i1 = min(i0 + 9, 40)
+        start, stop = T0 + i0 * 66 * MS, T0 + i1 * 66 * MS
+        rep = FrameReport("mem")
+        frames = assemble_frames(
+            src,
+            "seq",
+            CAMERA_ONLY,
+            clock="camera",
+            report=rep,
+            start_ns=start,
+            stop_ns=stop,
+            first_index=i0,
+        )
+        parts += [(f.index, f.timestamp_ns, f.lux) for f in frames]
+        total = total.merge(rep)
+    assert parts == whole
+    assert len(whole) == 40
+    assert total.read == total.kept == 40
+    with pytest.raises(FrameError, match="clock"):
+        total.merge(FrameReport("mem"))  # the LiDAR clock's books do not add to the camera's
+
+
+def test_clock_choice_and_its_refusals():
+    lidar_only = ListSource([_s(Stream.LIDAR, T0, _cloud(0))])
+    assert frame_clock(lidar_only) == "lidar"
+    nothing = ListSource([_s(Stream.LUX, T0, 1.0)])
+    with pytest.raises(StreamError, match="need a lidar or a left camera stream.*/lux"):
+        frame_clock(nothing)
+    with pytest.raises(ConfigError, match="left stream is the frame clock"):
+        FrameTolerances(require=frozenset({Stream.LIDAR})).validated("camera")
+    with pytest.raises(ConfigError, match="clock must be lidar or camera"):
+        FrameTolerances().validated("gnss")  # type: ignore[arg-type]
+    camera_only = ListSource([_s(Stream.LEFT, T0, _img(0))])
+    with pytest.raises(StreamError, match="frames need lidar"):
+        list(assemble_frames(camera_only, "seq", clock="camera"))  # the default requires it
 
 
 def test_match_annotations_by_timestamp_and_image_name():
