@@ -2,7 +2,12 @@
 
 A recording (anything ``tomd inspect`` reads: ROS1 bags, ROS2 folders, MCAP,
 released folders) becomes frames through the same assembly as conversion (the
-LiDAR clock, :func:`~tomd_datasets.frames.assemble_frames`); each frame's model
+LiDAR clock, :func:`~tomd_datasets.frames.assemble_frames`). A recording without
+a LiDAR (a camera, ``Image`` or ``CompressedImage``, and no ``PointCloud2``)
+gives frames on the left camera's clock instead, for a model whose inputs need
+no depth; a model that reads D_s, D_d or rgD is refused there, in one line that
+names its inputs and what the recording holds (:mod:`model_zoo._predict_frames`).
+``predict.json``'s accounting names each recording's clock. Each frame's model
 inputs are computed on the fly by the training path's own code: D_s and D_d by
 :func:`~tomd_datasets.dataset.builder.sparse_depth` /
 :func:`~tomd_datasets.dataset.builder.dense_depth`, quantised as a converted
@@ -16,7 +21,8 @@ Output folder ``OUT``::
     OUT/masks/<sequence>/<timestamp_ns>.png   the prediction at the left image's size, in the
                                               annotation palette (what `tomd evaluate
                                               --predictions OUT/masks` scores); named by the
-                                              frame's LiDAR stamp, as the dataset's rows
+                                              frame's LiDAR stamp, as the dataset's rows (on
+                                              the camera clock, the left image's stamp)
     OUT/overlay/<sequence>.mp4                the left image with the predicted trail drawn over
                                               it (H.264 through PyAV), at the frames' own times
     OUT/predict.json                          :class:`PredictReport`: model, sources, per-stage
@@ -37,11 +43,11 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Final, Literal
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -49,9 +55,8 @@ import torch
 from torch import Tensor
 from tqdm import tqdm
 
-from tomd_datasets.dataset.builder import Completion, dense_depth, sparse_depth
-from tomd_datasets.dataset.loading import as_stored_depth, model_tensors
-from tomd_datasets.dataset.plan import find_calibration, fit_calibration
+from tomd_datasets.dataset.builder import Completion
+from tomd_datasets.dataset.plan import fit_calibration
 from tomd_datasets.errors import ConfigError, SourceError
 from tomd_datasets.frames import Frame, FrameReport, assemble_frames
 from tomd_datasets.labels import encode_mask_palette
@@ -60,6 +65,14 @@ from tomd_datasets.sources.base import SourceSpec, discover_sources, open_source
 from tomd_datasets.sources.records import Stream
 from tomd_datasets.sources.topicmap import TopicMap
 
+from ._predict_frames import (
+    TOLERANCES,
+    calibration_for,
+    clock_for,
+    frame_inputs,
+    span_ns,
+    timed,
+)
 from ._predict_outputs import (
     OVERLAY_ALPHA,
     OVERLAY_RGB,
@@ -109,10 +122,6 @@ __all__ = [
     "predict",
     "read_report",
 ]
-
-_SEC: Final = 1_000_000_000
-_NEEDS_SPARSE = frozenset({"sparse_depth", "rgd_s", "dense_depth", "rgd_d"})
-_NEEDS_DENSE = frozenset({"dense_depth", "rgd_d"})
 
 Backend = Literal["torch", "onnx"]
 
@@ -206,7 +215,8 @@ class PredictFrame:
 
     Attributes:
         sequence: the source's sequence name (as ``tomd convert`` names it).
-        timestamp_ns: the frame's LiDAR stamp (the dataset's ``timestamp_ns``).
+        timestamp_ns: the frame's stamp on its clock: the LiDAR's (the dataset's
+            ``timestamp_ns``), or on the camera clock the left image's.
         camera_timestamp_ns: the left image's stamp.
         inputs: the model's raw inputs, ``(1, C, H, W)`` tensors (units as
             ``model_zoo._inputs``), at the model's input size.
@@ -296,52 +306,6 @@ def load_predictor(cfg: PredictConfig, out: Path) -> Predictor:
 # -- the loop --------------------------------------------------------------------------------
 
 
-def _span_ns(src: Any, start_s: float | None, end_s: float | None) -> tuple[int | None, int | None]:
-    if start_s is None and end_s is None:
-        return None, None
-    first, _last = src.time_span()
-    lo = None if start_s is None else first + round(start_s * _SEC)
-    hi = None if end_s is None else first + round(end_s * _SEC)
-    return lo, hi
-
-
-def _frame_inputs(
-    frame: Frame,
-    calib: Calibration,
-    keys: Sequence[str],
-    size: tuple[int, int] | None,
-    completion: Completion,
-    times: dict[str, float],
-) -> dict[str, Tensor]:
-    """The model's raw inputs for one frame, ``(1, ...)``; fills the geometry stages' times."""
-    want = set(keys)
-    sparse = dense = None
-    t0 = time.perf_counter()
-    if want & _NEEDS_SPARSE:
-        raw = sparse_depth(frame, calib)
-        t1 = time.perf_counter()
-        times["sparse_depth"] = t1 - t0
-        if want & _NEEDS_DENSE:
-            dense = as_stored_depth(dense_depth(raw, completion))
-        sparse = as_stored_depth(raw)
-        times["dense_depth"] = time.perf_counter() - t1
-    t2 = time.perf_counter()
-    tensors = model_tensors(frame.left, sparse, dense, calib, size=size, modalities=tuple(keys))
-    out = {k: v[None] for k, v in tensors.items()}
-    times["inputs"] = time.perf_counter() - t2
-    return out
-
-
-def _timed(frames: Iterator[Frame]) -> Iterator[tuple[Frame, float]]:
-    while True:
-        t0 = time.perf_counter()
-        try:
-            frame = next(frames)
-        except StopIteration:
-            return
-        yield frame, time.perf_counter() - t0
-
-
 def _open_recording(
     stack: ExitStack, src: Any, cfg: PredictConfig, span: tuple[int | None, int | None]
 ) -> tuple[Any, RecordingWriter | None]:
@@ -394,7 +358,7 @@ class _Outputs:
 
 def _predict_frame(
     frame: Frame,
-    calib: Calibration,
+    calib: Calibration | None,
     pred: Predictor,
     outputs: _Outputs,
     times: dict[str, float],
@@ -402,7 +366,7 @@ def _predict_frame(
 ) -> None:
     """Predict one frame and write its outputs; fills ``times`` (the stages after ``read``)."""
     cfg = outputs.cfg
-    inputs = _frame_inputs(frame, calib, pred.inputs, pred.size, cfg.completion, times)
+    inputs = frame_inputs(frame, calib, pred.inputs, pred.size, cfg.completion, times)
     t0 = time.perf_counter()
     logits = pred(inputs)
     h, w = frame.left.shape[:2]
@@ -427,7 +391,7 @@ def _predict_source(
     bar: Any,
     on_frame: Callable[[PredictFrame], None] | None,
 ) -> None:
-    calib, calib_from = find_calibration(spec, cfg.calibration)
+    calib, calib_from = calibration_for(spec, cfg.calibration, pred.inputs)
     summary = SourceSummary(spec.name, str(spec.paths[0]), calib_from)
     report.sources.append(summary)
     accounting = FrameReport(spec.name)
@@ -437,21 +401,29 @@ def _predict_source(
             src = stack.enter_context(
                 open_source(spec, cfg.topic_map, streams=(Stream.LIDAR, Stream.LEFT))
             )
-            src.check_required()
-            start_ns, stop_ns = _span_ns(src, cfg.start_s, cfg.end_s)
+            clock = accounting.clock = clock_for(
+                src, spec, pred.inputs, pred.description.get("name")
+            )
+            start_ns, stop_ns = span_ns(src, cfg.start_s, cfg.end_s)
             read, outputs.rec = _open_recording(stack, src, cfg, (start_ns, stop_ns))
             if outputs.rec is not None:
                 summary.outputs["recording"] = str(cfg.recording)
             frames = assemble_frames(
-                read, spec.name, report=accounting, start_ns=start_ns, stop_ns=stop_ns
+                read,
+                spec.name,
+                TOLERANCES[clock],
+                clock=clock,
+                report=accounting,
+                start_ns=start_ns,
+                stop_ns=stop_ns,
             )
-            for n, (frame, read_s) in enumerate(_timed(frames)):
+            for n, (frame, read_s) in enumerate(timed(frames)):
                 if n % cfg.every:
                     outputs.skip(frame)
                     continue
                 times = {s: 0.0 for s in STAGES}
                 times["read"] = read_s
-                if summary.frames == 0:
+                if summary.frames == 0 and calib is not None:
                     h, w = frame.left.shape[:2]
                     calib, summary.calibration = fit_calibration(
                         calib, calib_from, (w, h), scale=cfg.scale_calibration, where=spec.paths[0]

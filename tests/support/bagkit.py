@@ -90,11 +90,24 @@ def write_ros_bag(path: Path, messages) -> Path:
     return path
 
 
-def ros2_copy(bag: Path, dst: Path, storage: str) -> Path:
-    """``bag`` converted by rosbags' converter into a ROS2 bag folder (sqlite3 or mcap)."""
+def ros2_copy(bag: Path, dst: Path, storage: str, exclude_topics=()) -> Path:
+    """``bag`` converted by rosbags' converter into a ROS2 bag folder (sqlite3 or mcap),
+    without the topics of ``exclude_topics``."""
+    return _converted(bag, dst, storage, exclude_topics)
+
+
+def ros1_copy(bag: Path, dst: Path, exclude_topics=()) -> Path:
+    """``bag`` copied by rosbags' converter into the ROS1 bag ``dst`` (``.bag``), without
+    the topics of ``exclude_topics`` (a LiDAR-less copy, say)."""
+    assert dst.suffix == ".bag", dst
+    return _converted(bag, dst, "sqlite3", exclude_topics)
+
+
+def _converted(bag: Path, dst: Path, storage: str, exclude_topics) -> Path:
     from rosbags.convert import convert
     from rosbags.typesys import Stores, get_typestore
 
+    dst.parent.mkdir(parents=True, exist_ok=True)
     convert(
         [bag],
         dst,
@@ -104,7 +117,7 @@ def ros2_copy(bag: Path, dst: Path, storage: str) -> Path:
         compress_mode="file",
         default_typestore=get_typestore(Stores.ROS1_NOETIC),
         typestore=None,
-        exclude_topics=(),
+        exclude_topics=tuple(exclude_topics),
         include_topics=(),
         exclude_msgtypes=(),
         include_msgtypes=(),
