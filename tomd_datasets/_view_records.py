@@ -19,9 +19,10 @@ if TYPE_CHECKING:
     from tomd_datasets.sources.topicmap import TopicMap
 
 APPLICATION_ID: Final = "tomd"
-#: The recording's own clock: the frame's LiDAR stamp, ns since the Unix epoch.
+#: The recording's own clock: the frame's LiDAR stamp (a recording without LiDAR: its left
+#: image's), ns since the Unix epoch.
 TIMELINE: Final = "timestamp"
-#: The frame's ``frame_index`` (LiDAR sweeps from 0, dropped ones counted).
+#: The frame's ``frame_index`` (LiDAR sweeps, or left images, from 0, dropped ones counted).
 FRAME_TIMELINE: Final = "frame"
 #: The oldest rerun-sdk whose API this module is written against (``set_time``, ``Scalars``).
 RERUN_MIN_VERSION: Final = (0, 47)
@@ -119,11 +120,13 @@ class ViewFrame:
     """One frame as logged, from either kind of source (units as the dataset's columns).
 
     Attributes:
-        index: ``frame_index``; timestamp_ns: the LiDAR stamp (ns).
+        index: ``frame_index``; timestamp_ns: the LiDAR stamp (ns), or the left image's
+            for a recording without LiDAR (the camera clock).
         left: the left image as PNG or JPEG bytes (the recorded ones where kept, as
             ``tomd convert`` stores them).
-        xyz: (N, 3) float32 points in the LiDAR frame, metres.
-        sparse_depth, dense_depth: H×W uint16, metres × 256, 0 = none.
+        xyz: (N, 3) float32 points in the LiDAR frame, metres; ``None`` without LiDAR.
+        sparse_depth, dense_depth: H×W uint16, metres × 256, 0 = none; ``None``
+            without LiDAR.
         mask: H×W uint8, 1 traversable, or ``None`` (unlabelled).
         lux: lux or ``None``; gnss: (latitude, longitude in degrees, altitude in metres)
             or ``None``;
@@ -133,9 +136,9 @@ class ViewFrame:
     index: int
     timestamp_ns: int
     left: bytes
-    xyz: npt.NDArray[np.float32]
-    sparse_depth: npt.NDArray[np.uint16]
-    dense_depth: npt.NDArray[np.uint16]
+    xyz: npt.NDArray[np.float32] | None
+    sparse_depth: npt.NDArray[np.uint16] | None
+    dense_depth: npt.NDArray[np.uint16] | None
     mask: npt.NDArray[np.uint8] | None = None
     lux: float | None = None
     gnss: tuple[float, float, float] | None = None
@@ -151,6 +154,8 @@ class ViewReport:
     source: str
     kind: Literal["recording", "dataset"]
     frames: int = 0
+    #: a recording's frame clock: ``lidar``, or ``camera`` for one without LiDAR
+    clock: str | None = None
     entities: dict[str, int] = field(default_factory=dict)
     saved: Path | None = None
     url: str | None = None
@@ -164,7 +169,10 @@ class ViewReport:
 
     def summary(self) -> str:
         """One paragraph for the terminal."""
-        parts = [f"{self.sequence}: {self.frames} frames from {self.source} ({self.kind})"]
+        kind: str = self.kind
+        if self.clock == "camera":
+            kind += ", on the left camera's clock: no LiDAR, so no points or depth"
+        parts = [f"{self.sequence}: {self.frames} frames from {self.source} ({kind})"]
         labelled = self.entities.get(MASK, 0)
         parts.append(f"{labelled} labelled")
         if PREDICTION in self.entities:

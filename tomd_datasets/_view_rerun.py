@@ -140,11 +140,12 @@ def log_frame(
 ) -> None:
     rec.set_time(TIMELINE, timestamp=np.datetime64(f.timestamp_ns, "ns"))
     rec.set_time(FRAME_TIMELINE, sequence=f.index)
-    logged: list[tuple[str, Any]] = [
-        (LIDAR, rr.Points3D(f.xyz, radii=rr.Radius.ui_points(1.5))),
-        (SPARSE_DEPTH, rr.DepthImage(f.sparse_depth, meter=DEPTH_METER)),
-        (DENSE_DEPTH, rr.DepthImage(f.dense_depth, meter=DEPTH_METER)),
-    ]
+    logged: list[tuple[str, Any]] = []
+    if f.xyz is not None:
+        logged.append((LIDAR, rr.Points3D(f.xyz, radii=rr.Radius.ui_points(1.5))))
+    for path, depth in ((SPARSE_DEPTH, f.sparse_depth), (DENSE_DEPTH, f.dense_depth)):
+        if depth is not None:
+            logged.append((path, rr.DepthImage(depth, meter=DEPTH_METER)))
     logged.append((LEFT, rr.EncodedImage(contents=f.left, media_type=_media_type(f.left))))
     if f.mask is not None:
         logged.append((MASK, rr.SegmentationImage(f.mask, opacity=MASK_OPACITY)))

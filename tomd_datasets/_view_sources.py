@@ -8,7 +8,7 @@ from __future__ import annotations
 import heapq
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -19,6 +19,7 @@ from tomd_datasets._view_records import (
     DEPTH_METER,
     ViewConfig,
     ViewFrame,
+    ViewReport,
 )
 from tomd_datasets.dataset import schema
 from tomd_datasets.dataset._info import DatasetInfo
@@ -29,10 +30,11 @@ from tomd_datasets.dataset.loading import (
 )
 from tomd_datasets.dataset.plan import find_annotations, find_calibration, fit_calibration
 from tomd_datasets.errors import ConfigError, DatasetError, DecodeError
-from tomd_datasets.frames import assemble_frames
+from tomd_datasets.frames import Clock, Frame, FrameTolerances, assemble_frames, frame_clock
 from tomd_datasets.labels import load_mask
 from tomd_datasets.rig import PIXEL_ORIGIN, Calibration, parse_calibration
-from tomd_datasets.sources.base import SourceSpec, open_source
+from tomd_datasets.sources.base import Source, SourceSpec, open_source
+from tomd_datasets.sources.records import Stream
 from tomd_datasets.timestamps import parse_timestamp
 
 __all__ = [
@@ -95,18 +97,62 @@ def pick_sequence(names: Sequence[str], wanted: str | None, where: str) -> str:
     return names[0]
 
 
-def recording_frames(spec: SourceSpec, cfg: ViewConfig) -> Iterator[tuple[ViewFrame, Calibration]]:
-    """The frames of a recording, converted as ``tomd convert`` would (D_s, D_d, mask)."""
+def _recording_clock(src: Source) -> tuple[Clock, FrameTolerances]:
+    """The LiDAR's clock where the recording has one (with the streams the topic map
+    requires), else the left camera's, with no sweep required."""
+    clock = frame_clock(src)
+    if clock == "lidar":
+        src.check_required()
+        return clock, FrameTolerances()
+    return clock, FrameTolerances(require=frozenset({Stream.LEFT}))
+
+
+#: A frame's points, D_s and D_d (see :class:`ViewFrame`); ``None`` each without a sweep.
+_Geometry = tuple[
+    npt.NDArray[np.float32] | None, npt.NDArray[np.uint16] | None, npt.NDArray[np.uint16] | None
+]
+
+
+def _geometry(
+    frame: Frame, calib: Calibration, completion: Literal["fast", "multiscale"]
+) -> _Geometry:
+    """The frame's points (no-returns left out), D_s and D_d in stored units; ``None`` each
+    for a frame without a sweep."""
     # heavy: datasets (the converter's builder imports it); only for a recording
-    from tomd_datasets.dataset.builder import dense_depth, encode_png, sparse_depth
+    from tomd_datasets.dataset.builder import dense_depth, sparse_depth
+
+    if frame.sweep is None:
+        return None, None, None
+    sparse = sparse_depth(frame, calib)
+    dense = dense_depth(sparse, completion)
+    xyz = frame.sweep.xyz()
+    xyz = xyz[np.isfinite(xyz).all(axis=1) & (xyz != 0).any(axis=1)]
+    return (
+        np.ascontiguousarray(xyz, np.float32),
+        depth_to_png_units(sparse),
+        depth_to_png_units(dense),
+    )
+
+
+def recording_frames(
+    spec: SourceSpec, cfg: ViewConfig, report: ViewReport | None = None
+) -> Iterator[tuple[ViewFrame, Calibration]]:
+    """The frames of a recording, converted as ``tomd convert`` would (D_s, D_d, mask).
+
+    A recording without LiDAR gives its frames on the left camera's clock, without
+    points or depth; ``report.clock`` says which clock.
+    """
+    from tomd_datasets.dataset.builder import encode_png  # heavy: datasets
 
     calib, calib_from = find_calibration(spec, cfg.calibration)
     files, _ = find_annotations(spec, cfg.annotations)
     masks = StampedFiles(files)
     fitted = False
     with open_source(spec, cfg.topic_map) as src:
-        src.check_required()
-        for n, frame in enumerate(assemble_frames(src, spec.name)):
+        clock, tol = _recording_clock(src)
+        if report is not None:
+            report.clock = clock
+        for n, frame in enumerate(assemble_frames(src, spec.name, tol, clock=clock)):
             if n % cfg.every:
                 continue
             h, w = frame.left.shape[:2]
@@ -115,23 +161,20 @@ def recording_frames(spec: SourceSpec, cfg: ViewConfig) -> Iterator[tuple[ViewFr
                     calib, calib_from, (w, h), scale=cfg.scale_calibration, where=spec.paths[0]
                 )
                 fitted = True
-            sparse = sparse_depth(frame, calib)
-            dense = dense_depth(sparse, cfg.completion)
+            xyz, sparse, dense = _geometry(frame, calib, cfg.completion)
             found = masks.near(
                 (frame.timestamp_ns, frame.left_timestamp_ns), ANNOTATION_TOLERANCE_NS
             )
             mask = None if found is None else load_mask(found, (w, h)).astype(np.uint8)
-            xyz = frame.cloud.xyz()
-            xyz = xyz[np.isfinite(xyz).all(axis=1) & (xyz != 0).any(axis=1)]
             g, imu = frame.gnss, frame.imu
             yield (
                 ViewFrame(
                     index=frame.index,
                     timestamp_ns=frame.timestamp_ns,
                     left=frame.left_encoded or encode_png(frame.left),
-                    xyz=np.ascontiguousarray(xyz, np.float32),
-                    sparse_depth=depth_to_png_units(sparse),
-                    dense_depth=depth_to_png_units(dense),
+                    xyz=xyz,
+                    sparse_depth=sparse,
+                    dense_depth=dense,
                     mask=mask,
                     lux=frame.lux,
                     gnss=None

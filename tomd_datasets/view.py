@@ -4,9 +4,11 @@
 released folders), whose frames come from the same assembly as conversion
 (the LiDAR clock, :func:`~tomd_datasets.frames.assemble_frames`; D_s and D_d by
 the converter's own :func:`~tomd_datasets.dataset.builder.sparse_depth` /
-:func:`~tomd_datasets.dataset.builder.dense_depth`), or a converted repository
-(a folder with ``tomd_info.json``, or a Hub id), whose stored rows are shown as
-they are. Every entity of a frame is logged at the frame's LiDAR stamp on the
+:func:`~tomd_datasets.dataset.builder.dense_depth`; a recording without LiDAR
+on the left camera's clock, with no points and no depth), or a converted
+repository (a folder with ``tomd_info.json``, or a Hub id), whose stored rows are
+shown as they are. Every entity of a frame is logged at the frame's stamp (the
+LiDAR's; on the camera clock, the left image's) on the
 :data:`TIMELINE` timeline (integer ns since the epoch, the dataset's
 ``timestamp_ns``), and at its ``frame_index`` on :data:`FRAME_TIMELINE`.
 
@@ -161,7 +163,8 @@ def _frames(cfg: ViewConfig) -> tuple[Iterator[tuple[ViewFrame, Calibration]], V
             f"{cfg.source}: {sequence} is recorded twice ({same[0].paths[0]} and "
             f"{same[1].paths[0]}); point SRC at one of them"
         )
-    return recording_frames(same[0], cfg), ViewReport(sequence, str(cfg.source), "recording")
+    rep = ViewReport(sequence, str(cfg.source), "recording")
+    return recording_frames(same[0], cfg, rep), rep
 
 
 def view(cfg: ViewConfig, *, progress: bool = True) -> ViewReport:

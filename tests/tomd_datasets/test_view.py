@@ -290,6 +290,47 @@ def test_a_converted_sequence_as_rrd_with_predictions(stored, predictions, repo_
 
 
 @pytest.mark.slow
+def test_a_bag_without_lidar_on_the_camera_clock(world, tmp_path):
+    """The bag copied without its PointCloud2 topic: a frame per left image, stamped with
+    it, everything but the points and depth; the predictions of its camera-clock frames."""
+    import cv2
+    from bagkit import ros1_copy
+
+    from tomd_datasets.labels import encode_mask_palette
+    from tomd_datasets.sources import Stream, open_source
+
+    bag = ros1_copy(world["bag"], tmp_path / "cam" / world["bag"].name, ("/ouster/points",))
+    with open_source(bag) as src:
+        assert Stream.LIDAR not in src.resolved
+        lefts = sorted(s.timestamp_ns for s in src.samples([Stream.LEFT]))
+    pred = tmp_path / "pred" / "masks" / world["seq"]
+    pred.mkdir(parents=True)
+    mask = np.zeros((36, 64), np.uint8)
+    mask[20:, 10:50] = 1
+    cv2.imwrite(str(pred / f"{lefts[1]}.png"), encode_mask_palette(mask)[:, :, ::-1])
+    out = tmp_path / "cam.rrd"
+    cfg = v.ViewConfig(
+        bag,
+        save=out,
+        calibration=world["root"] / "synth" / "calibration.txt",
+        annotations=world["root"] / "synth" / "annotations",
+        predictions=tmp_path / "pred",
+    )
+    report = v.view(cfg, progress=False)
+    assert report.clock == "camera"
+    assert "camera's clock" in report.summary()
+    assert report.frames == len(lefts) >= 9
+    got = read_rrd(out)
+    assert set(got) == (PER_FRAME - {v.LIDAR, v.SPARSE_DEPTH, v.DENSE_DEPTH}) | STATIC | {
+        v.PREDICTION
+    }
+    for entity in (v.LEFT, v.LUX, v.IMU_ANGULAR, v.GNSS_POSITION):
+        assert stamps(got[entity]) == lefts, entity
+    assert stamps(got[v.PREDICTION]) == [lefts[1]]
+    np.testing.assert_array_equal(image(got[v.PREDICTION], "SegmentationImage", 0), mask)
+
+
+@pytest.mark.slow
 def test_cli_view_errors_are_one_line(world, tmp_path, capsys):
     from tomd_datasets.cli import main
 
