@@ -301,8 +301,10 @@ def _predict_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="run a model on any recording: masks, an overlay video, a latency report",
         description="Run a model on every frame of SRC (ROS1 bags, ROS2 folders, MCAP, released "
         "folders; no annotations needed). Frames come from the same assembly as conversion (the "
-        "LiDAR clock); D_s, D_d, rgD and RGB are computed on the fly at the model's input size "
-        "by the training path's own code. Writes OUT/masks/<sequence>/<timestamp_ns>.png in the "
+        "LiDAR clock; a recording without LiDAR gives them on the left camera's clock, for a "
+        "model that reads no depth); D_s, D_d, rgD and RGB are computed on the fly at the "
+        "model's input size by the training path's own code. Writes "
+        "OUT/masks/<sequence>/<timestamp_ns>.png in the "
         "annotation palette (score them with `tomd evaluate DATA --predictions OUT/masks`), "
         "OUT/overlay/<sequence>.mp4 (the left image with the predicted trail in red) and "
         "OUT/predict.json (per-stage latency, median and p95; frames/s; real-time factor "
