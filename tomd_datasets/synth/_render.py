@@ -201,6 +201,16 @@ class Scene:
         Colour alone is deliberately ambiguous: grass has dry, straw-coloured
         patches, the tread has moss and leaf litter, and both carry fine
         brightness texture, so trail and grass colour distributions overlap.
+
+        The albedos sit in the broadband ranges of the field-spectra compilations
+        (Bowker et al., *Spectral reflectances of natural targets for use in remote
+        sensing studies*, NASA RP-1139, 1985; the USGS spectral library, Kokaly et
+        al. 2017): green grass about 3-6 % in red and blue, 8-12 % in green and
+        40-55 % near 865 nm; dry grass and straw 10-20 %, rising towards red, about
+        35 % near infrared; bare loam 7-20 %, rising towards red, 25-35 % near
+        infrared, about half that when wet (mud); leaf litter like dry soil. The
+        ranges are quoted from those compilations as commonly cited; the spectra
+        themselves could not be re-read offline. Never tuned to a model's score.
         """
         n = p.shape[0]
         alb = np.zeros((n, 3), np.float32)
