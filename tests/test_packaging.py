@@ -32,7 +32,10 @@ def test_data_files_ship():
     cfg = _pyproject()["tool"]["setuptools"]["package-data"]
     assert (ROOT / "tomd_datasets" / "data" / "topics.toml").is_file()
     assert cfg["tomd_datasets.data"] == ["*"]
-    assert {"*.md", "*.yaml"} <= set(cfg["tomd_datasets.loading_script"])
+    assert {"*.md", "*.yaml", "*.bib"} <= set(cfg["tomd_datasets.loading_script"])
+    shipped = cfg["tomd_datasets.loading_script"]
+    files = sorted(p.name for p in (ROOT / "loading_script").iterdir())
+    assert [f for f in files if not any(Path(f).match(pat) for pat in shipped)] == []
     # the page's and the model card's templates: every file is matched by a pattern
     patterns = cfg["model_zoo.templates"]
     templates = sorted(p.name for p in (ROOT / "model_zoo" / "templates").iterdir())
@@ -80,7 +83,13 @@ def test_wheel_ships_the_loading_script(tmp_path):
     wheel = tmp_path / "wheel" / done.stdout.strip().splitlines()[-1]
     with zipfile.ZipFile(wheel) as z:
         names = set(z.namelist())
-        for f in ("README.md", "card_metadata.yaml", "card_template.md"):
+        for f in (
+            "README.md",
+            "card_metadata.yaml",
+            "card_template.md",
+            "citation.bib",
+            "croissant_metadata.yaml",
+        ):
             assert f"tomd_datasets/loading_script/{f}" in names
         body = z.read("tomd_datasets/loading_script/card_template.md")
         for f in sorted((ROOT / "model_zoo" / "templates").iterdir()):

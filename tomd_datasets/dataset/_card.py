@@ -29,6 +29,7 @@ __all__ = [
     "card_data",
     "card_from_template",
     "card_yaml",
+    "citation",
     "render_card",
     "render_template",
     "template_dir",
@@ -36,6 +37,7 @@ __all__ = [
 
 _TEMPLATE = "card_template.md"
 _METADATA = "card_metadata.yaml"
+_CITATION = "citation.bib"
 
 CardT = TypeVar("CardT", bound="RepoCard")
 
@@ -61,6 +63,19 @@ def template_dir() -> Path:
         f"loading_script/{_TEMPLATE} not found next to the tomd_datasets package; "
         "install tomd-datasets from its source tree (pip install -e .)"
     )
+
+
+def citation() -> str:
+    """The paper's BibTeX entry (``loading_script/citation.bib``): the card's and Croissant's.
+
+    Raises:
+        DatasetError: the file is missing.
+    """
+    path = template_dir() / _CITATION
+    try:
+        return path.read_text(encoding="utf-8")
+    except OSError as err:
+        raise DatasetError(f"{path}: cannot be read ({err})") from err
 
 
 def render_template(
@@ -325,4 +340,6 @@ def render_card(info: dict[str, Any], *, repo: str = "tomd") -> str:
             ["column", "content"], [[f"`{k}`", v] for k, v in schema.COLUMNS.items()]
         ),
         sources_table=_sources_table(info),
+        citation=citation(),
+        croissant_version=schema.CROISSANT_VERSION,
     )

@@ -1,7 +1,7 @@
 """``tomd push`` and downloads: a converted repository to and from the Hugging Face Hub.
 
 The Hub side is plain ``huggingface_hub``: ``create_repo`` (dataset type) and
-``upload_folder`` of the card, ``tomd_info.json`` and ``data/``; stale shards of
+``upload_folder`` of the card, ``tomd_info.json``, ``croissant.json`` and ``data/``; stale shards of
 an earlier upload are deleted in the same commit, so the repository always
 matches one conversion. ``HF_ENDPOINT`` / ``HF_TOKEN`` are honoured as usual.
 """
@@ -119,7 +119,12 @@ def push(
             repo_id=repo_id,
             repo_type="dataset",
             revision=revision,
-            allow_patterns=[schema.CARD_FILE, schema.INFO_FILE, f"{schema.DATA_DIR}/**"],
+            allow_patterns=[
+                schema.CARD_FILE,
+                schema.INFO_FILE,
+                schema.CROISSANT_FILE,
+                f"{schema.DATA_DIR}/**",
+            ],
             ignore_patterns=[f"{schema.WORK_DIR}/**"],
             # shards of an earlier conversion would otherwise linger beside the new ones
             delete_patterns=[f"{schema.DATA_DIR}/**"],

@@ -17,7 +17,8 @@ conversion whose shards ran anywhere. It
    :mod:`.schema`), refusing or omitting empty splits as asked;
 5. replaces the card by :data:`~.schema.INCOMPLETE_CARD`, moves the staged
    files into ``data/`` one by one and removes what else is there (an
-   earlier conversion's), then writes ``tomd_info.json`` and, last, the card.
+   earlier conversion's), then writes ``tomd_info.json``, ``croissant.json``
+   and, last, the card.
    ``datasets`` reads nothing until the card exists, so an interrupted
    publish leaves nothing half-readable, and a rerun finishes it (each file
    is found staged or already moved, and verified where it is).
@@ -397,16 +398,19 @@ def publish(
     """
     from tomd_datasets import __version__
     from tomd_datasets.dataset._card import render_card
+    from tomd_datasets.dataset._croissant import render_croissant
 
     plan = read_plan(work)
     shards = _finished(out, work, plan)
     _verify(out, shards, len(plan.shards), progress)
     info = build_info(plan, [r for r, _ in shards], __version__)
     card = render_card(info.to_json())
+    croissant = render_croissant(info)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / schema.CARD_FILE, schema.INCOMPLETE_CARD)
     _move_into_place(out, work, sorted(info.files))
     info.write(out)
+    atomic_write_text(out / schema.CROISSANT_FILE, croissant)
     atomic_write_text(out / schema.CARD_FILE, card)
     if not keep_work:
         shutil.rmtree(out / schema.WORK_DIR, ignore_errors=True)

@@ -12,6 +12,8 @@ Layout of a repository (``DIR`` is what ``tomd convert --out`` writes and what
     DIR/README.md                                  the dataset card (YAML + prose)
     DIR/tomd_info.json                             format version, settings, accounting,
                                                    split sizes, sha256 of every data file
+    DIR/croissant.json                             the same repository in Croissant 1.1
+                                                   (files, record sets, splits, RAI fields)
     DIR/data/<sequence>/w<window>-<group>-<part>.parquet
 
 Every stored frame is in exactly one file. A file holds one time window of one
@@ -57,6 +59,8 @@ __all__ = [
     "CMD_VEL",
     "COLUMNS",
     "CONFIGS",
+    "CROISSANT_FILE",
+    "CROISSANT_VERSION",
     "DATA_DIR",
     "DEFAULT_CONFIG",
     "DENSE_DEPTH",
@@ -130,6 +134,10 @@ def parse_version(text: str) -> tuple[int, int]:
 
 CARD_FILE: Final = "README.md"
 INFO_FILE: Final = "tomd_info.json"
+#: The repository described in Croissant (MLCommons' JSON-LD), beside the card.
+CROISSANT_FILE: Final = "croissant.json"
+#: The Croissant version :data:`CROISSANT_FILE` follows.
+CROISSANT_VERSION: Final = "1.1"
 DATA_DIR: Final = "data"
 #: Scratch space of a conversion inside DIR. Hidden (leading dot), so that
 #: ``datasets`` never picks up its files when it infers data files from DIR.

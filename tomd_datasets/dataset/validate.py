@@ -4,7 +4,8 @@ Checks, in order (each failure is one :class:`Problem` naming the file):
 
 1. ``tomd_info.json`` is present and in a format this release reads;
 2. the card exists, its YAML parses, carries the same format version, and its
-   ``configs:`` / ``dataset_info:`` agree with ``tomd_info.json``;
+   ``configs:`` / ``dataset_info:`` agree with ``tomd_info.json``; so does
+   ``croissant.json`` (files, sha256, file sets, record sets and splits);
 3. the accounting is present for every source and balances
    (kept + dropped = LiDAR sweeps read);
 4. every data file listed exists with the recorded size and sha256, and no
@@ -40,6 +41,7 @@ from tqdm import tqdm
 from tomd_datasets._io import sha256_file
 from tomd_datasets.dataset import schema
 from tomd_datasets.dataset._card import card_yaml
+from tomd_datasets.dataset._croissant import croissant_mismatch
 from tomd_datasets.dataset._errors import FormatVersionError, RecordError, RepositoryNotFoundError
 from tomd_datasets.dataset._info import DatasetInfo, FileEntry, SplitEntry
 from tomd_datasets.dataset._integrity import contained
@@ -124,6 +126,21 @@ def _check_card(root: Path, info: DatasetInfo, rep: ValidationReport) -> None:
     for key in ("configs", "dataset_info"):
         if meta.get(key) != want[key]:
             rep.add(schema.CARD_FILE, f"{key}: does not match {schema.INFO_FILE} (edited by hand?)")
+
+
+def _check_croissant(root: Path, info: DatasetInfo, rep: ValidationReport) -> None:
+    path = root / schema.CROISSANT_FILE
+    if not path.is_file():
+        rep.add(schema.CROISSANT_FILE, "missing: tomd convert writes it beside the card")
+        return
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as err:
+        rep.add(schema.CROISSANT_FILE, f"does not parse ({err})")
+        return
+    found = croissant_mismatch(doc, info)
+    if found:
+        rep.add(schema.CROISSANT_FILE, f"{found}: does not match {schema.INFO_FILE}")
 
 
 def _check_accounting(info: DatasetInfo, rep: ValidationReport) -> None:
@@ -328,6 +345,7 @@ def validate_repository(
     if info is None:
         return rep
     _check_card(root, info, rep)
+    _check_croissant(root, info, rep)
     _check_accounting(info, rep)
     seen = _check_files(root, info, rep, decode, progress)
     _check_splits(info, seen, rep)

@@ -147,6 +147,8 @@ def test_the_card_text_is_what_huggingface_hub_writes(info):
             ["column", "content"], [[f"`{k}`", v] for k, v in schema.COLUMNS.items()]
         ),
         sources_table=_card._sources_table(info),
+        citation=(tdir / "citation.bib").read_text(),
+        croissant_version=schema.CROISSANT_VERSION,
     )
     want = DatasetCard.from_template(
         card_data(info, static), template_path=str(tdir / "card_template.md"), **values

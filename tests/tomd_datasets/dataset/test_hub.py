@@ -37,6 +37,7 @@ def test_push_download_load(converted, tmp_path):
         assert set(files) - {".gitattributes"} == {
             schema.CARD_FILE,
             schema.INFO_FILE,
+            schema.CROISSANT_FILE,
             *info["files"],
         }
         assert not any(f.startswith(schema.WORK_DIR) for f in files)
