@@ -446,13 +446,8 @@ def _by_id(items: object) -> dict[str, Any]:
     return {str(i.get("@id")): i for i in items if isinstance(i, dict)}
 
 
-def _structure(node: Any) -> Any:
-    """``node`` without its ``description``s: prose may be reworded within a format version."""
-    if isinstance(node, dict):
-        return {k: _structure(v) for k, v in node.items() if k != "description"}
-    if isinstance(node, list):
-        return [_structure(v) for v in node]
-    return node
+#: What a file object or file set says about the files (its prose is not compared).
+_FILE_KEYS: Final = ("@type", "contentUrl", "contentSize", "sha256", "encodingFormat", "includes")
 
 
 def _distribution_mismatch(got: dict[str, Any], want: dict[str, Any]) -> str | None:
@@ -462,21 +457,20 @@ def _distribution_mismatch(got: dict[str, Any], want: dict[str, Any]) -> str | N
     if extra:
         return f"distribution has {extra[0]}, which {schema.INFO_FILE} does not list"
     for uid in sorted(want):
-        if _structure(got[uid]) == _structure(want[uid]):
-            continue
-        for key in ("sha256", "contentSize", "includes", "contentUrl", "encodingFormat"):
+        for key in _FILE_KEYS:
             if got[uid].get(key) != want[uid].get(key):
                 return f"{uid}: {key} {got[uid].get(key)!r} != {want[uid].get(key)!r}"
-        return f"{uid}: differs"
     return None
 
 
 def croissant_mismatch(doc: object, info: DatasetInfo) -> str | None:
-    """How a ``croissant.json`` differs from the one ``info`` gives; None when it does not.
+    """How a ``croissant.json`` differs from what ``info`` records; None when it does not.
 
-    Compared: the licence, the version, every file (path, size, sha256), every
-    config's file set, and every record set (fields, types, sources, splits and
-    their sizes); descriptions and the static prose are not.
+    Compared: what comes from ``tomd_info.json``: the licence, the format version,
+    every file (path, size, sha256), every config's file set, and the data of the
+    record sets that hold it (splits and their sizes, the sequences' splits). Not
+    compared: prose, and the fields, which come from the format's schema (a later
+    release may describe them differently; ``mlcroissant`` checks them).
 
     Raises:
         DatasetError: the static metadata files are missing or malformed.
@@ -484,18 +478,16 @@ def croissant_mismatch(doc: object, info: DatasetInfo) -> str | None:
     if not isinstance(doc, dict):
         return "not a JSON object"
     want = build_croissant(info)
-    for key in ("conformsTo", "license", "version"):
+    for key in ("license", "version"):
         if doc.get(key) != want[key]:
             return f"{key} {doc.get(key)!r} != {want[key]!r}"
     found = _distribution_mismatch(_by_id(doc.get("distribution")), _by_id(want["distribution"]))
     if found:
         return found
-    got, sets = _by_id(doc.get("recordSet")), _by_id(want["recordSet"])
-    for uid in sets:
+    got = _by_id(doc.get("recordSet"))
+    for uid, record_set in _by_id(want["recordSet"]).items():
         if uid not in got:
             return f"no record set {uid}"
-        if _structure(got[uid]) != _structure(sets[uid]):
-            what = "data" if got[uid].get("data") != sets[uid].get("data") else "fields"
-            return f"record set {uid}: its {what} differ"
-    extra = sorted(got.keys() - sets.keys())
-    return f"record set {extra[0]} is not the format's" if extra else None
+        if "data" in record_set and got[uid].get("data") != record_set["data"]:
+            return f"record set {uid}: its data differ"
+    return None
