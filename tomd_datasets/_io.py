@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import tempfile
@@ -13,17 +14,29 @@ __all__ = ["atomic_write_bytes", "atomic_write_text", "sha256_file"]
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file and a rename.
 
-    A reader never sees a half-written file, and a crash leaves the old one.
+    A reader never sees a half-written file, and a crash leaves the old one. The file gets
+    the mode an ``open()`` would give it (0666 less the umask; an existing file keeps its
+    own), not the 0600 of the temporary file.
     """
     p = Path(path)
+    mode = p.stat().st_mode & 0o777 if p.is_file() else 0o666 & ~_umask()
     fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
+            os.fchmod(f.fileno(), mode)
         os.replace(tmp, p)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+@functools.cache
+def _umask() -> int:
+    """The process's umask (read once: setting it to read it is not thread-safe)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:
