@@ -194,13 +194,29 @@ def _evaluate_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
         f"high > {MEDIUM_MAX_LUX / 1000:g} klx): accuracy, precision, "
         "recall, IoU and F1 of the traversable class, and frames/s for a model. Give "
         "--model and/or --weights (a save_pretrained folder or Hub id), or --predictions "
-        "DIR/<sequence>/<timestamp_ns>.png.",
+        "DIR/<sequence>/<timestamp_ns>.png: the split's frames are scored, predictions of "
+        "other frames counted and named (one line), a split frame without one refused. "
+        "With --annotations ANN, DATA is the recordings instead (bags, released folders): "
+        "the predictions are scored against the annotation masks, matched to their frames "
+        "as tomd convert matches them, each frame's level from the recording's lux.",
     )
-    p.add_argument("data", help="converted repository (folder or Hub id ORG/NAME)")
+    p.add_argument(
+        "data",
+        nargs="+",
+        help="converted repository (folder or Hub id ORG/NAME); with --annotations, the "
+        "recordings the annotations are of",
+    )
     what = p.add_argument_group("what to score")
     what.add_argument("--model", help="registry name (with --weights: checked against them)")
     what.add_argument("--weights", help="save_pretrained folder or Hub id ORG/NAME")
     what.add_argument("--predictions", type=Path, help="folder of predicted masks")
+    what.add_argument(
+        "--annotations",
+        type=Path,
+        metavar="ANN",
+        help="with --predictions: score against this annotation folder (ANN/<sequence>/"
+        "<stamp>.png, as tomd synth writes it) instead of a converted split",
+    )
     what.add_argument("--tiny", action="store_true", help="with --model alone: the tiny variant")
     p.add_argument("--config", default="annotated", help="dataset config (default annotated)")
     p.add_argument("--split", default="test", help="split (default test)")
@@ -239,12 +255,25 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
     if args.predictions is not None and (args.model or args.weights):
         raise ConfigError("give --predictions, or --model/--weights, not both")
+    if args.annotations is not None and args.predictions is None:
+        raise ConfigError("--annotations scores a --predictions folder; give both")
     if args.update_card and not (args.weights and Path(args.weights).is_dir()):
         raise ConfigError("--update-card needs --weights FOLDER (a local save_pretrained folder)")
-    if args.predictions is not None:
+    if args.annotations is not None:
+        from model_zoo.benchmark import evaluate_annotations
+
+        result = evaluate_annotations(
+            args.predictions, args.annotations, args.data, name=args.name, progress=not args.quiet
+        )
+    elif len(args.data) != 1:
+        raise ConfigError(
+            f"give one converted repository, not {len(args.data)} (several recordings go with "
+            "--predictions DIR --annotations ANN)"
+        )
+    elif args.predictions is not None:
         result = evaluate_predictions(
             args.predictions,
-            args.data,
+            args.data[0],
             split=args.split,
             config=args.config,
             name=args.name,
@@ -259,7 +288,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         model = load_model(args.model, args.weights, **kwargs)
         result = evaluate_model(
             model,
-            args.data,
+            args.data[0],
             split=args.split,
             config=args.config,
             input_size=args.size,

@@ -6,6 +6,7 @@ Public API::
                                     model, curves, checkpoints, resume, DDP
     evaluate_model                  tomd evaluate --model/--weights: pooled metric + frames/s
     evaluate_predictions            tomd evaluate --predictions DIR: a submission folder
+    evaluate_annotations            tomd evaluate SRC --predictions DIR --annotations ANN
     Confusion, METRIC_VERSION       the frozen metric (see model_zoo.benchmark.metrics)
     render_leaderboard              tomd leaderboard RESULT...: Tables III/IV, ranking
     write_leaderboard_site          tomd leaderboard --html DIR: the static web page
@@ -17,6 +18,7 @@ Importing this package imports torch but not timm, datasets or matplotlib.
 
 from __future__ import annotations
 
+from ._annotation_scoring import evaluate_annotations
 from ._errors import (
     BenchmarkError,
     CheckpointError,
@@ -67,6 +69,7 @@ __all__ = [
     "build_model",
     "confusion",
     "dataset_identity",
+    "evaluate_annotations",
     "evaluate_model",
     "evaluate_predictions",
     "format_result",

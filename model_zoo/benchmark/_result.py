@@ -16,8 +16,15 @@ Result file (``result_version`` 1)::
       "by_illumination": {"low" | "medium" | "high" | "unknown": same as overall},
       "speed": {"fps", "frames_timed", "seconds", "batch_size", "device", "threads",
                 "definition"} | null,
-      "frames": [{"sequence", "timestamp_ns", "lux", "illumination", "confusion"}]
+      "frames": [{"sequence", "timestamp_ns", "lux", "illumination", "confusion"}],
+      "ignored": [{"what", "count", "names", "reason"}]                   # only when any
     }
+
+``ignored`` lists what a predictions folder held beyond the frames scored (and,
+scored against an annotation folder, annotations that match no frame of the
+recording): ``what`` is ``"predictions"`` or ``"annotations"``, ``names`` each
+one's ``<sequence>/<timestamp_ns>``. Extra predictions give no one an advantage,
+so they are counted and named, never scored; a result without them has no key.
 
 ``dataset.data_sha256`` is the sha256 of the split's Parquet files (their sha256
 as listed in ``tomd_info.json``, sorted by path): the dataset *version* a result
@@ -57,6 +64,7 @@ __all__ = [
     "DatasetIdentity",
     "DatasetJSON",
     "FrameJSON",
+    "IgnoredJSON",
     "LevelJSON",
     "Result",
     "SpeedJSON",
@@ -147,6 +155,15 @@ class FrameJSON(TypedDict):
     confusion: ConfusionJSON
 
 
+class IgnoredJSON(TypedDict):
+    """Files a submission held that were not scored: which kind, how many, their names, why."""
+
+    what: str
+    count: int
+    names: list[str]
+    reason: str
+
+
 class Result(TypedDict):
     """A result file's object (see the module docstring)."""
 
@@ -161,6 +178,7 @@ class Result(TypedDict):
     by_illumination: dict[str, LevelJSON]
     speed: SpeedJSON | None
     frames: list[FrameJSON]
+    ignored: NotRequired[list[IgnoredJSON]]
 
 
 # -- the writer -------------------------------------------------------------------------------
@@ -357,6 +375,15 @@ def _frame_of(f: Fields) -> FrameJSON:
     )
 
 
+def _ignored_of(f: Fields) -> IgnoredJSON:
+    return IgnoredJSON(
+        what=f.text("what"),
+        count=f.integer("count"),
+        names=list(f.texts("names")),
+        reason=f.text("reason"),
+    )
+
+
 def _check_versions(data: Mapping[str, Any], source: str) -> None:
     if data.get("format") != RESULT_FORMAT:
         raise ResultFormatError(
@@ -382,7 +409,7 @@ def parse_result(data: object, source: str = "result") -> Result:
     speed = f.opt_obj("speed")
     metric = f.obj("metric")
     frames = f.objects("frames") if f.has("frames") else []
-    return Result(
+    out = Result(
         format=f.text("format"),
         result_version=f.integer("result_version"),
         metric=_metric(metric),
@@ -395,6 +422,9 @@ def parse_result(data: object, source: str = "result") -> Result:
         speed=None if speed is None else _speed_of(speed),
         frames=[_frame_of(x) for x in frames],
     )
+    if f.has("ignored"):
+        out["ignored"] = [_ignored_of(x) for x in f.objects("ignored")]
+    return out
 
 
 def _metric(f: Fields) -> dict[str, str]:

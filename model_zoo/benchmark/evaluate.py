@@ -8,10 +8,12 @@ stored resolution, overall and per illumination level, plus frames/s for models.
 The result's format (its typed shape, reader and writer) is
 :mod:`model_zoo.benchmark._result`; this module scores.
 
-Predictions folder: ``DIR/<sequence>/<timestamp_ns>.png``, one per frame of the
-split, single-channel 0/1 or 0/255 or the palette, at the stored mask size;
-``DIR/predictions.json`` (written by ``--save-predictions``) names the split and
-dataset version and is checked when present.
+Predictions folder: ``DIR/<sequence>/<timestamp_ns>.png``, one for every frame of
+the split and any number for other frames (counted and named, not scored; see
+:mod:`._folders`), single-channel 0/1 or 0/255 or the palette, at the stored mask
+size; ``DIR/predictions.json`` (written by ``--save-predictions``) names the
+split and dataset version and is checked when present. Against an annotation
+folder instead of a converted split: :mod:`._annotation_scoring`.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from tomd_datasets.errors import AnnotationError
 from tomd_datasets.labels import load_mask
 
 from ._errors import BenchmarkError, SubmissionError
+from ._folders import PREDICTIONS_MANIFEST, examples, ignored, prediction_files, scored_files
 from ._result import (
     LEVELS,
     RESULT_FORMAT,
@@ -68,7 +71,6 @@ __all__ = [
     "write_result",
 ]
 
-PREDICTIONS_MANIFEST: Final = "predictions.json"
 _FPS_DEFINITION: Final = (
     "frames / seconds spent in preprocessing + forward + upsampling + argmax on the device, "
     "batches after the first (warm-up) timed, data loading and decoding excluded"
@@ -383,11 +385,6 @@ def _write_mask(root: Path, sequence: str, timestamp_ns: int, pred: Tensor) -> N
 # -- predictions folders ------------------------------------------------------------------
 
 
-def _examples(items: Sequence[str], n: int = 3) -> str:
-    shown = ", ".join(items[:n])
-    return shown + (f" and {len(items) - n} more" if len(items) > n else "")
-
-
 def _check_manifest(pred_dir: Path, identity: DatasetIdentity) -> str | None:
     path = pred_dir / PREDICTIONS_MANIFEST
     if not path.is_file():
@@ -411,41 +408,6 @@ def _check_manifest(pred_dir: Path, identity: DatasetIdentity) -> str | None:
         )
     name = manifest.get("name")
     return None if name is None else str(name)
-
-
-def _prediction_files(
-    root: Path, wanted: set[tuple[str, int]], split: str, config: str
-) -> dict[tuple[str, int], Path]:
-    """The mask file of every frame of the split; raises on strays, extras or gaps."""
-    found: dict[tuple[str, int], Path] = {}
-    strays: list[str] = []
-    for f in sorted(root.rglob("*")):
-        if not f.is_file() or f.name == PREDICTIONS_MANIFEST:
-            continue
-        rel = f.relative_to(root)
-        try:
-            key = (rel.parent.as_posix(), int(f.stem))
-        except ValueError:
-            strays.append(rel.as_posix())
-            continue
-        found[key] = f
-    if strays:
-        raise SubmissionError(
-            f"{root}: files not named <sequence>/<timestamp_ns>.png: {_examples(strays)}"
-        )
-    missing = sorted(f"{s}/{t}" for s, t in wanted - found.keys())
-    extra = sorted(f"{s}/{t}" for s, t in found.keys() - wanted)
-    if extra:
-        raise SubmissionError(
-            f"{root}: {len(extra)} predictions for frames not in split {split!r} of "
-            f"{config!r} (wrong split?): {_examples(extra)}"
-        )
-    if missing:
-        raise SubmissionError(
-            f"{root}: missing predictions for {len(missing)} of {len(wanted)} frames of "
-            f"split {split!r}: {_examples(missing)}"
-        )
-    return found
 
 
 def _score_files(
@@ -479,20 +441,20 @@ def evaluate_predictions(
     name: str | None = None,
     progress: bool = True,
 ) -> Result:
-    """Score a folder of predicted masks (layout in the module docstring).
+    """Score a folder of predicted masks (layout in the module docstring) on a split.
 
-    Everything is checked before anything is scored, and a bad submission is
-    rejected as a whole, with the reason.
+    The folder may hold more than the split (``tomd predict`` on whole
+    recordings): the split's frames are scored, the others counted and named in
+    the result's ``ignored``. Everything is checked before anything is scored,
+    and a bad submission is rejected as a whole, with the reason.
 
     Raises:
         SubmissionError: no such folder; a manifest for another split or dataset
-            version; predictions missing for some frames; files for frames that
-            are not in the split (another split's predictions?); a mask of the
-            wrong size or that does not decode as a mask.
+            version; predictions missing for some frames of the split (how many, the
+            first few); a mask of the wrong size or that does not decode as a mask.
     """
     root = Path(pred_dir)
-    if not root.is_dir():
-        raise SubmissionError(f"{root}: no such predictions folder")
+    found = prediction_files(root)
     identity = dataset_identity(data, config, split)
     manifest_name = _check_manifest(root, identity)
     frames = _open(data, config, split, (), None, None)
@@ -500,8 +462,9 @@ def evaluate_predictions(
         (str(s), int(t))
         for s, t in zip(frames.native["sequence"], frames.native["timestamp_ns"], strict=True)
     }
-    found = _prediction_files(root, wanted, split, config)
-    per_frame, resolution = _score_files(frames, found, progress)
+    what = f"split {split!r} of {config!r}"
+    files, extra = scored_files(root, found, wanted, what)
+    per_frame, resolution = _score_files(frames, files, progress)
     submission = SubmissionJSON(
         kind="predictions",
         name=name or manifest_name or root.name,
@@ -514,7 +477,10 @@ def evaluate_predictions(
         input2=None,
         path=str(root),
     )
-    return build_result(identity, submission, per_frame, resolution, None)
+    result = build_result(identity, submission, per_frame, resolution, None)
+    if extra:
+        result["ignored"] = ignored("predictions", extra, f"frames not in {what}")
+    return result
 
 
 def format_result(result: Result) -> str:
@@ -530,6 +496,11 @@ def format_result(result: Result) -> str:
         figures = (e["accuracy"], e["precision"], e["recall"], e["iou"], e["f1"])
         vals = ["      -" if v is None else f"{100 * v:7.2f}" for v in figures]
         lines.append(f"  {level:8} {e['frames']:6d} " + " ".join(vals))
+    for entry in result.get("ignored", []):
+        lines.append(
+            f"  ignored {entry['count']} {entry['what']}: {entry['reason']} "
+            f"({examples(entry['names'])})"
+        )
     speed = result["speed"]
     if speed:
         lines.append(

@@ -118,9 +118,9 @@ def test_rejects_wrong_split(scored, tiny_repo, tmp_path):
     # the manifest says test: scoring it as validation is refused
     with pytest.raises(SubmissionError, match="wrong split"):
         evaluate_predictions(scored[1], tiny_repo, split="validation", progress=False)
-    # without a manifest the frame names give it away
+    # without a manifest the frame names give it away: none of the split's is there
     sub = _copy(scored[1], tmp_path, manifest=False)
-    with pytest.raises(SubmissionError, match=r"not in split 'validation'.*wrong split"):
+    with pytest.raises(SubmissionError, match=r"missing predictions for 9 of 9.*wrong split"):
         evaluate_predictions(sub, tiny_repo, split="validation", progress=False)
 
 
