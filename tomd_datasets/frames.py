@@ -34,7 +34,8 @@ where it has one, else the camera's. Annotations are matched to frames by
 
 The sample buffers and the interpolation live in :mod:`._frame_samples`, the
 books (clocks, drop reasons, :class:`FrameReport`) in :mod:`._frame_report`,
-the annotation matching in :mod:`._annotations` (their names re-exported here).
+:class:`Frame` in :mod:`._frame`, the annotation matching in :mod:`._annotations`
+(their names re-exported here).
 """
 
 from __future__ import annotations
@@ -44,22 +45,25 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, replace
 from typing import Any, TypeVar
 
-import numpy as np
-import numpy.typing as npt
-
 from tomd_datasets._annotations import AnnotationMatch, match_annotations
-from tomd_datasets._frame_report import CLOCK_STREAMS, CLOCKS, Clock, DropReason, FrameReport
+from tomd_datasets._frame import Frame
+from tomd_datasets._frame_report import (
+    CLOCK_STREAMS,
+    CLOCKS,
+    BadRows,
+    Clock,
+    DropReason,
+    FrameReport,
+    SkipReason,
+)
 from tomd_datasets._frame_samples import SampleBuffer, cmd_at, imu_at, lux_at
-from tomd_datasets.errors import ConfigError, DecodeError, FrameError, StreamError
+from tomd_datasets.errors import ConfigError, DecodeError, StreamError
 from tomd_datasets.sources.base import Source
 from tomd_datasets.sources.records import (
     CameraImage,
-    GnssFix,
-    ImuReading,
     PointCloud,
     Sample,
     Stream,
-    Twist,
 )
 
 __all__ = [
@@ -155,70 +159,6 @@ class FrameTolerances:
         return max(self.future_ns, self.cmd_vel_max_age_ns)
 
 
-@dataclass
-class Frame:
-    """One message of the clock with everything matched to it (units as in ``records``).
-
-    On the LiDAR clock a frame is a sweep; on the camera clock, a left image
-    (``timestamp_ns == left_timestamp_ns``), with the nearest sweep where one
-    was in tolerance (``sweep``, else ``None``). ``index`` counts the
-    sequence's messages of the clock from 0 (dropped ones included), so it
-    identifies the sweep (or image) in the recording whatever was dropped.
-    ``left_image`` / ``right_image`` carry the images' sizes, their recorded
-    bytes where those decode to exactly the pixels (``left_encoded``: a
-    released 8-bit colour PNG, a bag's ``CompressedImage``), and the pixels
-    (``left`` / ``right``: H×W×3 uint8 RGB), decoded on first use where the
-    bytes were only checked (see ``assemble_frames(lazy_images=...)``).
-    """
-
-    sequence: str
-    index: int
-    timestamp_ns: int
-    left_image: CameraImage
-    left_timestamp_ns: int
-    sweep: PointCloud | None = None
-    lidar_timestamp_ns: int | None = None
-    clock: Clock = "lidar"
-    right_image: CameraImage | None = None
-    right_timestamp_ns: int | None = None
-    lux: float | None = None
-    gnss: GnssFix | None = None
-    gnss_timestamp_ns: int | None = None
-    imu: ImuReading | None = None
-    cmd_vel: Twist | None = None
-
-    @property
-    def cloud(self) -> PointCloud:
-        """The LiDAR sweep.
-
-        Raises:
-            FrameError: a camera-clock frame without one (see ``sweep``).
-        """
-        if self.sweep is None:
-            raise FrameError(
-                f"{self.sequence}: frame {self.index} (camera clock, {self.timestamp_ns}) "
-                "has no LiDAR sweep"
-            )
-        return self.sweep
-
-    @property
-    def left(self) -> npt.NDArray[np.uint8]:
-        """The left image, H×W×3 uint8 RGB (decoded now if only checked so far)."""
-        return self.left_image.pixels
-
-    @property
-    def right(self) -> npt.NDArray[np.uint8] | None:
-        return None if self.right_image is None else self.right_image.pixels
-
-    @property
-    def left_encoded(self) -> bytes | None:
-        return self.left_image.encoded
-
-    @property
-    def right_encoded(self) -> bytes | None:
-        return None if self.right_image is None else self.right_image.encoded
-
-
 # -- assembly -------------------------------------------------------------------------------
 
 #: Per image stream: the reasons for a frame without it, and for one whose image is damaged.
@@ -226,6 +166,8 @@ _IMAGE_REASONS = (
     (Stream.LEFT, DropReason.NO_LEFT_IMAGE, DropReason.CORRUPT_LEFT_IMAGE),
     (Stream.RIGHT, DropReason.NO_RIGHT_IMAGE, DropReason.CORRUPT_RIGHT_IMAGE),
 )
+#: The streams whose damaged messages ``bad_rows="skip"`` leaves out (small, decoded on arrival).
+_SKIPPABLE = frozenset({Stream.LUX, Stream.IMU, Stream.GNSS, Stream.CMD_VEL})
 #: On the camera clock, the LiDAR's reasons: none in tolerance, a damaged sweep.
 _LIDAR_REASONS = (DropReason.NO_LIDAR, DropReason.CORRUPT_CLOUD)
 #: Per other stream: the reason for a frame without it, where ``require`` names it.
@@ -250,6 +192,7 @@ class _Drop:
 
     reason: DropReason
     detail: str | None = None
+    where: str | None = None  # the damaged message's topic or file; default: the clock's
 
 
 def _tallied(sample: Sample, rep: FrameReport) -> Sample:
@@ -260,7 +203,7 @@ def _tallied(sample: Sample, rep: FrameReport) -> Sample:
             try:
                 value = fn()
             except DecodeError as err:
-                rep.decoded(sample.stream, err)
+                rep.decoded(sample.stream, err, sample.topic)
                 raise
             rep.decoded(sample.stream)
             return value
@@ -317,6 +260,7 @@ def assemble_frames(
     stop_ns: int | None = None,
     first_index: int = 0,
     lazy_images: bool = False,
+    bad_rows: BadRows = "error",
 ) -> Iterator[Frame]:
     """Yield the frames of an open ``source`` on ``clock``.
 
@@ -337,6 +281,10 @@ def assemble_frames(
             are asked for, for a writer that stores the bytes as they are. A
             frame is then dropped for a damaged image only where the check
             finds the damage; by default every image is decoded here.
+        bad_rows: ``skip``: a lux, IMU, GNSS or cmd_vel message that fails to
+            decode is left out (counted in ``report.skipped``), and frames are
+            made of the others; ``error`` (default): it drops the frames that
+            read it (``corrupt payload``). Every drop is counted by its file.
 
     Raises:
         ConfigError: invalid tolerances or clock.
@@ -356,6 +304,7 @@ def assemble_frames(
     streams = [s for s in Stream if s in source.resolved]
     ticks = CLOCK_STREAMS[clock]
     asm = _Assembler(sequence, tol, rep, streams, first_index, lazy_images, clock)
+    asm.root = source.name.rstrip("/") + "/"
     watermark = -(2**63)
     for n, raw in enumerate(source.samples(streams, start_ns=read_start, stop_ns=read_stop)):
         sample = _tallied(raw, rep)
@@ -367,8 +316,10 @@ def assemble_frames(
         if sample.stream is ticks:
             if _in_window(t, start_ns, stop_ns):
                 asm.pending.append(sample)
-        else:
+        elif bad_rows == "error" or sample.stream not in _SKIPPABLE:
             asm.buffers[sample.stream].add(sample)
+        elif (kept := _decoded(sample, rep, _in_window(t, start_ns, stop_ns))) is not None:
+            asm.buffers[sample.stream].add(kept)
         watermark = max(watermark, t)
         yield from asm.flush(watermark - tol.lookahead_ns)
         if not asm.pending and n % 256 == 0:
@@ -399,6 +350,7 @@ class _Assembler:
         self.pending: deque[Sample] = deque()
         self.index = first_index
         self.last_t: int | None = None
+        self.root = ""  # the source's folder: files in it are named relative to it
 
     def flush(self, limit: int | None) -> Iterator[Frame]:
         """Frames of the waiting messages that no sample read later can change (all: ``None``)."""
@@ -422,7 +374,8 @@ class _Assembler:
         self.rep.read += 1
         made = self._frame_or_drop(clocked, index)
         if isinstance(made, _Drop):
-            self.rep.drop(made.reason, made.detail)
+            where = made.where or clocked.topic
+            self.rep.drop(made.reason, made.detail, where.removeprefix(self.root))
             return None
         for stream, value in ((Stream.LIDAR, made.sweep), (Stream.RIGHT, made.right_image)):
             if value is None:
@@ -473,6 +426,18 @@ class _Assembler:
         return sweep, left
 
 
+def _decoded(sample: Sample, rep: FrameReport, counted: bool) -> Sample | None:
+    """``sample`` decoded now (its value kept), or ``None`` where it fails: left out,
+    and counted where ``counted`` (its stamp in the window: once over all shards)."""
+    try:
+        value = sample.value()
+    except DecodeError as err:
+        if counted:
+            rep.skip(SkipReason.UNDECODABLE_MESSAGE, sample.topic, str(err))
+        return None
+    return replace(sample, decode=lambda: value)
+
+
 def _checked_image(sample: Sample, lazy_images: bool) -> CameraImage:
     """The image of ``sample``, decoded now unless ``lazy_images`` (DecodeError if damaged)."""
     img = sample.image()
@@ -501,7 +466,7 @@ def _pick_nearest(
         return (read(cands[0]), cands[0].timestamp_ns)
     except DecodeError as err:
         if required:
-            return _Drop(bad_reason, str(err))
+            return _Drop(bad_reason, str(err), cands[0].topic)
         if len(rep.decode_errors) < 100:
             rep.decode_errors.append(str(err))
         return None
@@ -551,7 +516,7 @@ def _optional_streams(
         optional[Stream.IMU] = imu_at(buffers.get(Stream.IMU), t, tol.imu_gap_ns)
         optional[Stream.CMD_VEL] = cmd_at(buffers.get(Stream.CMD_VEL), t, tol.cmd_vel_max_age_ns)
     except DecodeError as err:
-        return _Drop(DropReason.CORRUPT_PAYLOAD, str(err))
+        return _Drop(DropReason.CORRUPT_PAYLOAD, str(err), rep.failed_at)
     for stream, value in optional.items():
         if value is None:
             if stream in tol.require:

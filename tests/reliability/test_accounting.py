@@ -20,10 +20,12 @@ import numpy as np
 import pytest
 from bagkit import MS, T0, make_cloud, make_events
 
+from tomd_datasets._frame_report import SkipReason
 from tomd_datasets.frames import DropReason, FrameReport, assemble_frames
 from tomd_datasets.sources import Stream
+from tomd_datasets.sources.records import BadRows
 from tomd_datasets.sources.rosbag import BagSource
-from tomd_datasets.synth.writers import BagSink
+from tomd_datasets.synth.writers import DEFAULT_BAG_TOPICS, BagSink
 
 Events = list[tuple[int, Stream, Any]]
 
@@ -42,12 +44,14 @@ def write(path: Path, events: Events, tamper: Callable[[BagSink, int, Stream, An
     return path
 
 
-def books(path: Path) -> FrameReport:
+def books(path: Path, bad_rows: BadRows = "error") -> FrameReport:
     with BagSource([path]) as src:
         rep = FrameReport(str(path))
-        frames = list(assemble_frames(src, "seq", report=rep))
+        frames = list(assemble_frames(src, "seq", report=rep, bad_rows=bad_rows))
     assert rep.kept == len(frames)
     assert rep.kept + rep.dropped_total == rep.read  # the invariant, on every case
+    # every drop counted again by the file (here: the topic) it came from
+    assert {r: sum(f.values()) for r, f in rep.dropped_files.items()} == rep.dropped
     rep.check()
     return rep
 
@@ -134,6 +138,25 @@ def test_bad_bag_input(tmp_path: Path, case: str) -> None:
     assert rep.dropped == {reason.value: n}, rep.dropped
     assert rep.kept == 6 + extra - n
     assert rep.messages[Stream.LIDAR.value] == 6 + extra
+    stream = {"corrupt-left-image": Stream.LEFT, "bad-lux": Stream.LUX}.get(case, Stream.LIDAR)
+    assert rep.dropped_files == {reason.value: {DEFAULT_BAG_TOPICS[stream]: n}}
+    assert len(rep.lines()) == 1
+
+
+def test_bad_messages_skipped(tmp_path: Path) -> None:
+    """``bad_rows="skip"``: the two bad lux messages are left out, counted by topic, and the
+    four frames that read them are kept, their lux from the sound messages around them."""
+    path = write(tmp_path / "bad-lux.bag", make_events(6), case_bad_lux)
+    rep = books(path, "skip")
+    assert rep.dropped == {}
+    assert rep.kept == 6
+    lux = DEFAULT_BAG_TOPICS[Stream.LUX]
+    assert rep.skipped == {SkipReason.UNDECODABLE_MESSAGE.value: {lux: 2}}
+    reason = SkipReason.UNDECODABLE_MESSAGE.value
+    assert rep.lines() == [f"2 messages dropped: {reason} ({path} {lux})"]
+    assert sum(lux in e for e in rep.decode_errors) == 2  # each with its cause
+    sound = books(write(tmp_path / "lux.bag", make_events(6), lambda *a: False), "skip")
+    assert sound.skipped == {}
 
 
 def test_oversized_message(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

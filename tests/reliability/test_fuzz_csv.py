@@ -23,6 +23,7 @@ from hypothesis import strategies as st
 
 from tomd_datasets.errors import DecodeError, TomdError
 from tomd_datasets.sources import Stream
+from tomd_datasets.sources.records import BadRows
 from tomd_datasets.sources.released import ReleasedSource, load_cloud_npy, parse_timestamp
 
 FUZZ = settings(
@@ -84,13 +85,18 @@ def csv_text(draw: st.DrawFn, stream: Stream) -> str:
     return end.join([header, *(sep.join(r) for r in rows)])
 
 
-def _open(sequence: Path, stream: Stream, payload: bytes) -> None:
+def _open(sequence: Path, stream: Stream, payload: bytes, bad_rows: BadRows = "error") -> None:
     path = sequence / CSV_PATHS[stream]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(payload)
+    streams = [Stream.LIDAR, Stream.LEFT, stream]
     try:
-        with ReleasedSource(sequence, streams=[Stream.LIDAR, Stream.LEFT, stream]) as src:
+        with ReleasedSource(sequence, streams=streams, bad_rows=bad_rows) as src:
             samples = [s for s in src.samples([stream])]
+            for rel, (n, cause) in src.skipped_rows.items():
+                assert rel == CSV_PATHS[stream]
+                assert n > 0
+                assert str(path) in cause, cause
             for s in samples:
                 assert -(2**63) <= s.timestamp_ns < 2**63
                 value = s.value()
@@ -111,6 +117,19 @@ def test_csv_text(sequence: Path, bounded, stream: Stream, data: st.DataObject) 
     text = data.draw(csv_text(stream))
     with bounded():
         _open(sequence, stream, text.encode("utf-8"))
+
+
+@pytest.mark.parametrize("stream", list(CSV_PATHS), ids=str)
+@settings(FUZZ, max_examples=50)
+@given(data=st.data())
+def test_csv_text_skipping_bad_rows(
+    sequence: Path, bounded, stream: Stream, data: st.DataObject
+) -> None:
+    """The same CSVs with ``bad_rows="skip"``: the rows kept are sound (finite, in range),
+    those left out are counted with a cause naming the file; a bad header still refuses."""
+    text = data.draw(csv_text(stream))
+    with bounded():
+        _open(sequence, stream, text.encode("utf-8"), "skip")
 
 
 @FUZZ

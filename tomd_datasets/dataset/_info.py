@@ -33,6 +33,7 @@ __all__ = [
     "PassThrough",
     "SourceEntry",
     "SplitEntry",
+    "file_counts",
 ]
 
 
@@ -118,9 +119,24 @@ class AnnotationCount:
         )
 
 
+def file_counts(f: Fields, key: str) -> dict[str, dict[str, int]]:
+    """A tally by reason and file (``dropped_files``, ``skipped``); empty where absent."""
+    if not f.has(key):
+        return {}
+    books = f.obj(key)
+    return {reason: books.counts(reason) for reason in books.data}
+
+
 @dataclass(frozen=True)
 class Accounting:
-    """The books of one sequence: ``kept + sum(dropped) == lidar_read``, rows and annotations."""
+    """The books of one sequence: ``kept + sum(dropped) == lidar_read``, rows and annotations.
+
+    ``dropped_files`` counts the dropped frames again by reason and file (a
+    released folder's file relative to it, or a bag's topic); ``skipped`` the
+    rows and messages left out by ``--bad-rows skip``, by reason and file. Both
+    are written only where not empty, so a conversion without drops writes the
+    same file as releases before them.
+    """
 
     source: str
     lidar_read: int
@@ -132,6 +148,8 @@ class Accounting:
     decodes: Mapping[str, DecodeTally]
     rows: int
     annotations: AnnotationCount
+    dropped_files: Mapping[str, Mapping[str, int]] = field(default_factory=dict)
+    skipped: Mapping[str, Mapping[str, int]] = field(default_factory=dict)
 
     @property
     def dropped_total(self) -> int:
@@ -142,7 +160,7 @@ class Accounting:
         return self.kept + self.dropped_total == self.lidar_read
 
     def to_json(self) -> dict[str, Any]:
-        return {
+        out: dict[str, Any] = {
             "source": self.source,
             "lidar_read": self.lidar_read,
             "kept": self.kept,
@@ -154,6 +172,10 @@ class Accounting:
             "rows": self.rows,
             "annotations": self.annotations.to_json(),
         }
+        for key, books in (("dropped_files", self.dropped_files), ("skipped", self.skipped)):
+            if books:
+                out[key] = {r: dict(files) for r, files in books.items()}
+        return out
 
     @staticmethod
     def from_fields(f: Fields) -> Accounting:
@@ -169,6 +191,8 @@ class Accounting:
             {k: DecodeTally.from_fields(v) for k, v in decodes},
             f.integer("rows"),
             AnnotationCount.from_fields(f.obj("annotations")),
+            file_counts(f, "dropped_files"),
+            file_counts(f, "skipped"),
         )
 
 

@@ -21,7 +21,7 @@ from tomd_datasets._fields import Fields, load_json_object
 from tomd_datasets._io import atomic_write_text
 from tomd_datasets.dataset import schema
 from tomd_datasets.dataset._errors import FormatVersionError, RecordError
-from tomd_datasets.dataset._info import FileEntry, SourceEntry
+from tomd_datasets.dataset._info import FileEntry, SourceEntry, file_counts
 from tomd_datasets.frames import FrameReport
 
 __all__ = ["PLAN_FILE", "Piece", "PlanRecord", "PlanShard", "PlanSource", "ShardRecord"]
@@ -178,6 +178,8 @@ def _frames_from_fields(f: Fields) -> FrameReport:
         messages=f.counts("messages"),
         decode_errors=list(f.texts("decode_errors")),
         decodes=decodes,
+        dropped_files=file_counts(f, "dropped_files"),
+        skipped=file_counts(f, "skipped"),
     )
 
 

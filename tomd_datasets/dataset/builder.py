@@ -33,6 +33,7 @@ import numpy as np
 import numpy.typing as npt
 
 from tomd_datasets import _png
+from tomd_datasets._frame_report import SkipReason
 from tomd_datasets._png import PngFilter
 from tomd_datasets.dataset import schema
 from tomd_datasets.dataset._depth import depth_to_png_units
@@ -41,7 +42,7 @@ from tomd_datasets.frames import Frame, FrameReport, FrameTolerances, match_anno
 from tomd_datasets.labels import illumination_index, load_mask
 from tomd_datasets.rig import Calibration, parse_calibration
 from tomd_datasets.sources.base import SourceSpec
-from tomd_datasets.sources.records import CameraImage
+from tomd_datasets.sources.records import BadRows, CameraImage
 from tomd_datasets.sources.topicmap import TopicMap
 
 __all__ = [
@@ -129,6 +130,8 @@ class FrameSettings:
         pass_through: store left/right images that arrived encoded as their
             own bytes (after their check) instead of re-encoding them.
         tolerances: frame assembly tolerances.
+        bad_rows: ``skip``: leave a damaged CSV row or an undecodable message out
+            (counted), instead of refusing the sequence (``error``, default).
     """
 
     calibration: dict[str, Any]
@@ -140,6 +143,7 @@ class FrameSettings:
     right: bool = True
     pass_through: bool = True
     tolerances: FrameTolerances = field(default_factory=FrameTolerances)
+    bad_rows: BadRows = "error"
 
     def calib(self) -> Calibration:
         return parse_calibration(json.dumps(self.calibration), source="settings")
@@ -160,6 +164,8 @@ class ShardSpec:
         labels: annotation file → split id (0 train, 1 validation, 2 test),
             decided by the plan for every annotation key of the sequence.
         frames: LiDAR messages stamped in the window (for progress; planned).
+        first: the sequence's first shard, which counts what belongs to the whole
+            sequence (a CSV's unreadable rows, read by every window).
     """
 
     source: SourceSpec
@@ -173,6 +179,7 @@ class ShardSpec:
     first_index: int = 0
     labels: tuple[tuple[str, int], ...] = ()
     frames: int = 0
+    first: bool = True
 
 
 @dataclass
@@ -203,13 +210,15 @@ def plan_shards(
 
     Windows depend on the span and ``window_ns`` only, never on the number of
     workers, so the rows do not either. ``lidar_stamps`` (every LiDAR stamp
-    of the source) give each window its ``first_index`` and frame count.
+    of the source) give each window its ``first_index`` and frame count, and
+    leave out the windows that hold none (no frame can come from them; one
+    far-off stamp in a damaged CSV would otherwise make millions of windows).
     """
     start, end = span
     n = max(1, -(-(end - start + 1) // window_ns))
     stamps = np.sort(np.asarray(lidar_stamps if lidar_stamps is not None else [], np.int64))
     out = []
-    for k in range(n):
+    for j, k in enumerate(_windows(stamps, start, window_ns, n, lidar_stamps is not None)):
         lo = None if k == 0 else start + k * window_ns
         hi = None if k == n - 1 else start + (k + 1) * window_ns
         a = 0 if lo is None else int(np.searchsorted(stamps, lo, side="left"))
@@ -218,7 +227,7 @@ def plan_shards(
             ShardSpec(
                 source,
                 source.name,
-                first_shard + k,
+                first_shard + j,
                 lo,
                 hi,
                 settings,
@@ -227,9 +236,21 @@ def plan_shards(
                 first_index=a,
                 labels=labels,
                 frames=b - a,
+                first=j == 0,
             )
         )
     return out
+
+
+def _windows(
+    stamps: npt.NDArray[np.int64], start: int, window_ns: int, n: int, known: bool
+) -> list[int]:
+    """The windows of ``n`` to plan: every one, or where the stamps are ``known`` those
+    holding a stamp (the first where none does)."""
+    if not known:
+        return list(range(n))
+    held = np.unique(np.clip((stamps - start) // window_ns, 0, n - 1)).tolist()
+    return [int(k) for k in held] or [0]
 
 
 # -- encoding ------------------------------------------------------------------------------
@@ -465,7 +486,10 @@ def generate_rows(
     )
     ann = _AnnotationIndex(s.annotations)
     tol = s.annotation_tolerance_ns
-    with open_source(shard.source, shard.topic_map) as src:
+    with open_source(shard.source, shard.topic_map, bad_rows=s.bad_rows) as src:
+        if shard.first:  # a CSV is read whole by every window: its rows count once
+            for rel, (n, cause) in sorted(src.skipped_rows.items()):
+                rep.frames.skip(SkipReason.UNREADABLE_ROW, rel, cause, n)
         for frame in assemble_frames(
             src,
             shard.sequence,
@@ -475,6 +499,7 @@ def generate_rows(
             stop_ns=shard.stop_ns,
             first_index=shard.first_index,
             lazy_images=s.pass_through,
+            bad_rows=s.bad_rows,
         ):
             stamps = (frame.timestamp_ns, frame.left_timestamp_ns)
             cands = ann.near(stamps, tol)

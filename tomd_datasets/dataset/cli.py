@@ -77,6 +77,14 @@ def _convert_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     add_recording_args(p)
     _convert_split_args(p)
+    p.add_argument(
+        "--bad-rows",
+        choices=["error", "skip"],
+        default="error",
+        help="a CSV row that does not read: refuse its sequence (default), or skip it, and a "
+        "bag's message that fails to decode with it; every drop is counted by reason and file "
+        "in tomd_info.json and printed at the end, one line per reason",
+    )
     p.add_argument("--license", default="unknown", help="the card's licence field (Hub id)")
     p.add_argument(
         "--overwrite", action="store_true", help="replace a different conversion in --out"
@@ -199,6 +207,7 @@ def _cmd_convert(args: argparse.Namespace) -> int:
         scale_calibration=args.scale_calib,
         topic_map=tm,
         empty_splits=args.empty_splits,
+        bad_rows=args.bad_rows,
         overwrite=args.overwrite,
         keep_work=args.keep_work,
         license=args.license,

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from tomd_datasets._frame_report import drop_lines, named_books
 from tomd_datasets.dataset import schema
 from tomd_datasets.dataset._errors import OutputExistsError
 from tomd_datasets.dataset._info import DatasetInfo
@@ -79,8 +80,22 @@ class ConvertResult:
             lines.append(f"{cfg}: omitted ({why})")
         for note in self.info.notes:
             lines.append(f"note: {note}")
+        lines += drop_summary(self.info)
         state = "up to date" if self.up_to_date else "wrote"
         return "\n".join([*lines, f"{state} {self.out}"])
+
+
+def drop_summary(info: DatasetInfo) -> list[str]:
+    """Every drop of a conversion, said: one line per reason over all sequences, with how
+    many frames (rows, messages) and the first file (``tomd_info.json`` names them all).
+    A sequence whose books name no files (an older release's) is named itself."""
+    dropped: dict[str, dict[str, int]] = {}
+    skipped: dict[str, dict[str, int]] = {}
+    for seq, books in sorted(info.accounting.items()):
+        named = {r: books.dropped_files.get(r) or {"": n} for r, n in books.dropped.items() if n}
+        named_books(seq, named, dropped)
+        named_books(seq, books.skipped, skipped)
+    return drop_lines(dropped, skipped)
 
 
 def _read_info(out: Path) -> DatasetInfo | None:

@@ -45,6 +45,7 @@ from tomd_datasets.errors import CalibrationError, ConfigError, DatasetError, De
 from tomd_datasets.frames import FrameTolerances
 from tomd_datasets.rig import Calibration, default_calibration, load_calibration
 from tomd_datasets.sources.base import SourceSpec
+from tomd_datasets.sources.records import BAD_ROWS, BadRows
 from tomd_datasets.sources.topicmap import TopicMap
 
 if TYPE_CHECKING:
@@ -111,6 +112,10 @@ class ConvertOptions:
         keep_work: keep the work folder ``DIR/.tomd-work`` afterwards.
         license: the card's licence field (Hub licence id).
         pass_through: store images that arrive encoded as their own bytes.
+        bad_rows: ``error`` (default): an unreadable CSV row refuses its sequence;
+            ``skip``: it is left out, and so is a bag's message that fails to
+            decode (counted by reason and file in ``tomd_info.json``; a frame that
+            loses a stream it needs is dropped with that stream's reason).
         progress: show progress bars.
     """
 
@@ -135,6 +140,7 @@ class ConvertOptions:
     keep_work: bool = False
     license: str = "unknown"
     pass_through: bool = True
+    bad_rows: BadRows = "error"
     progress: bool = True
 
     def validated(self) -> ConvertOptions:
@@ -162,6 +168,8 @@ class ConvertOptions:
                 raise ConfigError(f"--shard I/N needs 0 <= I < N, got {i}/{n}")
         if self.empty_splits not in ("error", "omit"):
             raise ConfigError(f"empty_splits must be error or omit, not {self.empty_splits!r}")
+        if self.bad_rows not in BAD_ROWS:
+            raise ConfigError(f"bad_rows must be error or skip, not {self.bad_rows!r}")
         self.tolerances.validated()
         return self
 
@@ -269,7 +277,7 @@ def find_annotations(spec: SourceSpec, folder: Path | None = None) -> tuple[list
 
 
 def _scan(
-    spec: SourceSpec, topic_map: TopicMap | None
+    spec: SourceSpec, topic_map: TopicMap | None, bad_rows: BadRows = "error"
 ) -> tuple[tuple[int, int], tuple[int, ...], tuple[int, int]]:
     """(image size of the first left image, every LiDAR stamp, the time span).
 
@@ -281,7 +289,7 @@ def _scan(
     from tomd_datasets.sources.records import Stream
 
     size: tuple[int, int] | None = None
-    with open_source(spec, topic_map) as src:
+    with open_source(spec, topic_map, bad_rows=bad_rows) as src:
         src.check_required()
         span = src.time_span()
         for sample in src.samples([Stream.LEFT]):
@@ -296,7 +304,7 @@ def _scan(
 
 def _plan_source(spec: SourceSpec, opts: ConvertOptions) -> SourcePlan:
     calib, calib_from = find_calibration(spec, opts.calibration)
-    (w, h), stamps, span = _scan(spec, opts.topic_map)
+    (w, h), stamps, span = _scan(spec, opts.topic_map, opts.bad_rows)
     calib, calib_from = fit_calibration(
         calib, calib_from, (w, h), scale=opts.scale_calibration, where=spec.paths[0]
     )
@@ -386,7 +394,7 @@ def _settings(opts: ConvertOptions) -> dict[str, Any]:
 
     tol = asdict(opts.tolerances)
     tol["require"] = sorted(str(s) for s in opts.tolerances.require)
-    return {
+    out = {
         "configs": list(opts.configs),
         "seed": opts.seed,
         "ratios": list(opts.ratios),
@@ -402,6 +410,9 @@ def _settings(opts: ConvertOptions) -> dict[str, Any]:
         "depth_encoding": f"uint16 PNG, metres x {schema.DEPTH_SCALE:g}, 0 = no depth",
         "projection": "paper: round(K p'/z') - (1, 1), nearest point kept",
     }
+    if opts.bad_rows != "error":  # recorded where it is not the default: older files unchanged
+        out["bad_rows"] = opts.bad_rows
+    return out
 
 
 def _split_file_id(path: Path | None) -> str | None:
@@ -527,6 +538,7 @@ def _shards(
             right=schema.SEQUENCES in opts.configs,
             pass_through=opts.pass_through,
             tolerances=opts.tolerances,
+            bad_rows=opts.bad_rows,
         )
         shards += plan_shards(
             p.spec,

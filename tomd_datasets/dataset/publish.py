@@ -123,6 +123,8 @@ def _books(total: FrameReport, rows: int, annotations: AnnotationCount) -> Accou
         },
         rows=rows,
         annotations=annotations,
+        dropped_files=total.dropped_files,
+        skipped=total.skipped,
     )
 
 

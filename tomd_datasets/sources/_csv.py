@@ -5,6 +5,12 @@ Columns are found by header name after normalising it (lower case, ``%`` and
 ``rostopic echo -p`` output read. The time column is ``header.stamp`` when
 present (the sensor's clock), else ``timestamp`` / ``time`` / ``stamp`` / ``t``, or
 split ``secs`` + ``nsecs`` columns.
+
+A bad row (a cell that is not a number or a timestamp, a row cut short, a line of
+garbage bytes) refuses the file, naming the row and the cause; with
+``skip_bad`` (``tomd convert --bad-rows skip``) such rows are left out instead,
+and :attr:`CsvTable.skipped` counts them with the first one's cause
+(:func:`without_bad_rows`). A bad header refuses the file either way.
 """
 
 from __future__ import annotations
@@ -31,6 +37,7 @@ __all__ = [
     "lux_rows",
     "read_csv_table",
     "twist_rows",
+    "without_bad_rows",
 ]
 
 _MAX_CSV_BYTES = 2 << 30
@@ -51,6 +58,21 @@ class CsvTable:
         self.header = header
         self.columns = {h: i for i, h in enumerate(header)}
         self.rows = rows
+        #: rows left out as unreadable (``skip_bad``), and the first one's cause
+        self.skipped = 0
+        self.first_skipped: str | None = None
+
+    def left_out(self, n: int, cause: str) -> None:
+        """Count ``n`` unreadable rows left out; ``cause``: the first one's, if none yet."""
+        if n:
+            self.skipped += n
+            self.first_skipped = self.first_skipped or cause
+
+    def with_rows(self, rows: list[list[str]]) -> CsvTable:
+        """The same table (header, counts) with other rows."""
+        out = CsvTable(self.path, self.header, rows)
+        out.left_out(self.skipped, self.first_skipped or "")
+        return out
 
     def __len__(self) -> int:
         return len(self.rows)
@@ -124,26 +146,53 @@ def _sniff(first: str) -> str | None:
     return None
 
 
-def read_csv_table(path: Path) -> CsvTable:
-    """Read a CSV (comma, semicolon, tab or whitespace separated) with a header row.
-
-    Raises:
-        DecodeError: missing, unreadable, empty, over 2 GiB, or not text.
-    """
+def _read_text(path: Path, skip_bad: bool) -> str:
     try:
         size = path.stat().st_size
         if size > _MAX_CSV_BYTES:
             raise DecodeError(f"{path}: {size} bytes is too large for a CSV")
-        text = path.read_text(encoding="utf-8-sig")
-    except UnicodeDecodeError as err:
-        raise DecodeError(f"{path}: not a UTF-8 text CSV") from err
+        data = path.read_bytes()
     except OSError as err:
         raise DecodeError(f"{path}: cannot read ({err.strerror})") from err
-    lines = text.splitlines()
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as err:
+        if not skip_bad:
+            raise DecodeError(f"{path}: not a UTF-8 text CSV") from err
+        return data.decode("utf-8-sig", errors="replace")  # the bad lines are left out below
+
+
+def _garbage(line: str) -> bool:
+    """A line no CSV row can be: bytes that are not UTF-8, or a NUL."""
+    return "\ufffd" in line or "\x00" in line
+
+
+def read_csv_table(path: Path, *, skip_bad: bool = False) -> CsvTable:
+    """Read a CSV (comma, semicolon, tab or whitespace separated) with a header row.
+
+    ``skip_bad``: lines of garbage (bytes that are not UTF-8, NULs) after the
+    header are left out and counted (:attr:`CsvTable.skipped`).
+
+    Raises:
+        DecodeError: missing, unreadable, empty, over 2 GiB, or not text.
+    """
+    lines = _read_text(path, skip_bad).splitlines()
     while lines and not lines[0].strip():
         lines.pop(0)
     if not lines:
         raise DecodeError(f"{path}: empty CSV (no header row)")
+    garbage = 0
+    if skip_bad and not _garbage(lines[0]):
+        kept = [lines[0], *(ln for ln in lines[1:] if not _garbage(ln))]
+        garbage, lines = len(lines) - len(kept), kept
+    elif "\ufffd" in lines[0]:
+        raise DecodeError(f"{path}: not a UTF-8 text CSV (its header row)")
+    table = _parse(path, lines)
+    table.left_out(garbage, f"{path}: {garbage} lines of bytes that are not UTF-8 text")
+    return table
+
+
+def _parse(path: Path, lines: list[str]) -> CsvTable:
     delim = _sniff(lines[0])
     if delim is None:
         header = lines[0].split()
@@ -162,6 +211,35 @@ def read_csv_table(path: Path) -> CsvTable:
     if any(h[:1].isdigit() or h[:1] == "-" for h in norm if h):
         raise DecodeError(f"{path}: first row {header[:4]} looks like data, not a header row")
     return CsvTable(path, norm, rows)
+
+
+def without_bad_rows(table: CsvTable, check: Callable[[CsvTable], object]) -> CsvTable:
+    """``table`` without the rows that ``check`` (a stream's decoding) refuses on their own,
+    counted in :attr:`CsvTable.skipped` with the first one's cause.
+
+    Nothing is read twice for a sound file: the rows are tried one by one only after
+    the whole table failed.
+
+    Raises:
+        DecodeError: the header fails ``check`` (a column missing: not a bad row).
+    """
+    try:
+        check(table)
+        return table
+    except DecodeError:
+        check(table.with_rows([]))  # the header's own faults are not a row's
+    kept: list[list[str]] = []
+    first: str | None = None
+    for i, row in enumerate(table.rows):
+        try:
+            check(table.with_rows([row]))
+        except DecodeError as err:
+            first = first or str(err).replace("row 2", f"row {i + 2}", 1)
+            continue
+        kept.append(row)
+    out = table.with_rows(kept)
+    out.left_out(len(table.rows) - len(kept), first or "")
+    return out
 
 
 class RowValues:

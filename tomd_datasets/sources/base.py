@@ -10,7 +10,7 @@ from typing import Literal, Protocol
 
 from tomd_datasets.errors import SourceError, SourceNotFoundError
 from tomd_datasets.sources._ros1 import is_ros1_bag
-from tomd_datasets.sources.records import Sample, Stream
+from tomd_datasets.sources.records import BadRows, Sample, Stream
 from tomd_datasets.sources.topicmap import TopicInfo, TopicMap
 
 __all__ = ["Source", "SourceSpec", "check_unique_names", "discover_sources", "open_source"]
@@ -26,6 +26,9 @@ class Source(Protocol):
     several candidate topics (empty unless opened with ``keep_ambiguous``,
     which only bags can need). Opening asks for no stream:
     :meth:`check_required` is for callers that need the map's required ones.
+    ``skipped_rows``: per file, the unreadable rows a released folder opened
+    with ``bad_rows="skip"`` left out, and the first one's cause (a bag's
+    damaged messages are left out by frame assembly instead: always empty).
     """
 
     name: str
@@ -33,6 +36,7 @@ class Source(Protocol):
     topics: list[TopicInfo]
     resolved: dict[Stream, TopicInfo]
     ambiguous: dict[Stream, tuple[TopicInfo, ...]]
+    skipped_rows: dict[str, tuple[int, str]]
 
     def __enter__(self) -> Source: ...
 
@@ -147,6 +151,7 @@ def open_source(
     *,
     streams: Sequence[Stream] | None = None,
     keep_ambiguous: bool = False,
+    bad_rows: BadRows = "error",
 ) -> Source:
     """An unopened source for ``spec`` (use it in a ``with`` block).
 
@@ -154,6 +159,8 @@ def open_source(
     IMU + GNSS bag); ``source.check_required()`` refuses one without the streams
     the topic map marks required. A bag with several candidate topics for one
     stream is refused on enter unless ``keep_ambiguous`` (see :class:`BagSource`).
+    ``bad_rows="skip"``: a released folder's unreadable CSV rows are left out
+    (``skipped_rows``), not refused.
 
     Raises:
         SourceNotFoundError: ``spec`` is a path that holds no single recording.
@@ -170,4 +177,4 @@ def open_source(
         return BagSource(spec.paths, topic_map, streams=streams, keep_ambiguous=keep_ambiguous)
     from tomd_datasets.sources.released import ReleasedSource
 
-    return ReleasedSource(spec.paths[0], topic_map, streams=streams)
+    return ReleasedSource(spec.paths[0], topic_map, streams=streams, bad_rows=bad_rows)

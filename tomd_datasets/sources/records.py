@@ -10,13 +10,15 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import Any, NamedTuple
+from typing import Any, Final, Literal, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 
 __all__ = [
+    "BAD_ROWS",
     "OUSTER_DTYPE",
+    "BadRows",
     "CameraImage",
     "GnssFix",
     "ImuReading",
@@ -25,6 +27,13 @@ __all__ = [
     "Stream",
     "Twist",
 ]
+
+
+#: What a damaged CSV row or an undecodable message does: ``error`` refuses the sequence
+#: where it is a CSV row (a bag's message drops the frames that read it, as ever);
+#: ``skip`` leaves the row or message out, counted (``tomd convert --bad-rows``).
+BadRows = Literal["error", "skip"]
+BAD_ROWS: Final[tuple[BadRows, ...]] = ("error", "skip")
 
 
 class Stream(StrEnum):

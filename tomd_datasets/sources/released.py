@@ -39,9 +39,11 @@ from tomd_datasets.sources._csv import (
     lux_rows,
     read_csv_table,
     twist_rows,
+    without_bad_rows,
 )
 from tomd_datasets.sources._image import check_encoded, decode_encoded
 from tomd_datasets.sources.records import (
+    BadRows,
     CameraImage,
     PointCloud,
     Sample,
@@ -183,10 +185,14 @@ class ReleasedSource:
     Opening asks for no stream; :meth:`check_required` refuses a folder without
     a stream the topic map marks ``required`` (LiDAR, left images).
 
+    ``bad_rows="skip"`` leaves a CSV's unreadable rows out instead of refusing
+    the folder: ``skipped_rows`` maps each CSV (relative path) to how many, and
+    the first one's cause.
+
     Raises (on enter):
         SourceNotFoundError: the folder does not exist.
-        DecodeError: a CSV is empty, lacks a timestamp column, or has a bad cell;
-            a file name is not a timestamp.
+        DecodeError: a CSV is empty, lacks a timestamp column, or has a bad cell
+            (with ``bad_rows="skip"``: a bad header); a file name is not a timestamp.
     """
 
     def __init__(
@@ -195,8 +201,11 @@ class ReleasedSource:
         topic_map: TopicMap | None = None,
         *,
         streams: Sequence[Stream] | None = None,
+        bad_rows: BadRows = "error",
     ) -> None:
         self.path = Path(path)
+        self.bad_rows = bad_rows
+        self.skipped_rows: dict[str, tuple[int, str]] = {}
         self.name = str(self.path)
         self.topic_map = topic_map or default_topic_map()
         self._wanted = list(streams) if streams is not None else list(Stream)
@@ -284,7 +293,12 @@ class ReleasedSource:
         decoder = _CSV_DECODERS.get(stream)
         if decoder is None:
             raise StreamError(f"{path}: {stream} cannot be read from a CSV file")
-        table = read_csv_table(path)
+        skip = self.bad_rows == "skip"
+        table = read_csv_table(path, skip_bad=skip)
+        if skip:
+            table = without_bad_rows(table, lambda t: (t.times(), decoder(t, [])))
+            if table.skipped:
+                self.skipped_rows[rel] = (table.skipped, table.first_skipped or "")
         times = table.times()
         values = decoder(table, self.notes)
         if len(table) == 0:

@@ -100,6 +100,8 @@ class BagSource:
         self.topics: list[TopicInfo] = []
         self.resolved: dict[Stream, TopicInfo] = {}
         self.ambiguous: dict[Stream, tuple[TopicInfo, ...]] = {}
+        #: always empty: a damaged message is left out by frame assembly (``bad_rows``)
+        self.skipped_rows: dict[str, tuple[int, str]] = {}
         self._decoders: dict[str, Callable[[bytes], Any]] = {}
         self._encoders: dict[str, Callable[[bytes], Any]] = {}
         self._stamp_kind: dict[str, str] = {}
