@@ -53,7 +53,14 @@ ANNOTATION_TOLERANCE_NS: Final = 1_000_000
 DEFAULT_WEB_PORT: Final = 9090
 LOOPBACK: Final = "127.0.0.1"
 DEPTH_METER: Final = 256.0  # stored depth units per metre (schema.DEPTH_SCALE)
-MASK_OPACITY: Final = 0.4  # the trail over the image, the image still visible
+MASK_OPACITY: Final = 0.5  # the trail tinted over the image, the image still visible
+#: The LiDAR points' colour (amber: apart from the trail's purple and the prediction's red).
+LIDAR_RGB: Final = (255, 196, 0)
+#: The predicted trail's colour (red, as ``tomd predict``'s overlay draws it); the annotated
+#: trail keeps the palette's. "not trail" is drawn in neither: its pixels stay untinted.
+PREDICTION_RGB: Final = (255, 48, 48)
+#: The colour of the pixels of a class drawn in no colour (fully transparent).
+UNTINTED: Final = (0, 0, 0, 0)
 
 Sink = Literal["save", "serve", "spawn"]
 

@@ -31,22 +31,25 @@ from tomd_datasets._view_records import (
     IMU_LINEAR,
     LEFT,
     LIDAR,
+    LIDAR_RGB,
     LOOPBACK,
     LUX,
     MASK,
     MASK_OPACITY,
     PREDICTION,
+    PREDICTION_RGB,
     RERUN_MIN_VERSION,
     RIG,
     SPARSE_DEPTH,
     TIMELINE,
+    UNTINTED,
     ViewConfig,
     ViewFrame,
     ViewReport,
 )
 from tomd_datasets.errors import ConfigError, DatasetError, DependencyError
 from tomd_datasets.inputs import INPUT_LABELS
-from tomd_datasets.labels import NON_TRAVERSABLE_RGB, TRAVERSABLE_RGB, illumination_index
+from tomd_datasets.labels import TRAVERSABLE_RGB, illumination_index
 from tomd_datasets.rig import PIXEL_ORIGIN, Calibration
 
 __all__ = [
@@ -94,7 +97,11 @@ def viewer_intrinsics(calib: Calibration) -> npt.NDArray[np.float64]:
     return k
 
 
-def static_entities(rr: Any, rec: Any, calib: Calibration, size: tuple[int, int]) -> None:
+def static_entities(
+    rr: Any, rec: Any, calib: Calibration, size: tuple[int, int], *, predictions: bool = False
+) -> None:
+    """The rig, the camera (K, extrinsics, the mask's classes) and the series' names; with
+    ``predictions``, the prediction layer's own classes (its trail in red)."""
     rec.log(RIG, rr.ViewCoordinates.FLU, static=True)
     rec.log(GNSS, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     rec.log(
@@ -113,21 +120,26 @@ def static_entities(rr: Any, rec: Any, calib: Calibration, size: tuple[int, int]
             resolution=[size[0], size[1]],
             camera_xyz=rr.ViewCoordinates.RDF,
         ),
-        rr.AnnotationContext(
-            [
-                rr.ClassDescription(info=rr.AnnotationInfo(id=i, label=name, color=colour))
-                for i, name, colour in (
-                    (0, CLASS_NAMES[0], NON_TRAVERSABLE_RGB),
-                    (1, CLASS_NAMES[1], TRAVERSABLE_RGB),
-                )
-            ]
-        ),
+        _classes(rr, TRAVERSABLE_RGB),
         static=True,
     )
+    if predictions:
+        rec.log(PREDICTION, _classes(rr, PREDICTION_RGB), static=True)
     rec.log(LUX, rr.SeriesLines(names=["lux"]), static=True)
     rec.log(ILLUMINATION, rr.SeriesLines(names=["0 low, 1 medium, 2 high"]), static=True)
     for path in (IMU_ANGULAR, IMU_LINEAR):
         rec.log(path, rr.SeriesLines(names=["x", "y", "z"]), static=True)
+
+
+def _classes(rr: Any, trail: tuple[int, int, int]) -> Any:
+    """The two classes of a mask layer: the trail in ``trail`` (tinted by the layer's
+    :data:`MASK_OPACITY`), "not trail" untinted, so that the image stays readable."""
+    return rr.AnnotationContext(
+        [
+            rr.ClassDescription(info=rr.AnnotationInfo(id=0, label=CLASS_NAMES[0], color=UNTINTED)),
+            rr.ClassDescription(info=rr.AnnotationInfo(id=1, label=CLASS_NAMES[1], color=trail)),
+        ]
+    )
 
 
 def log_frame(
@@ -142,7 +154,8 @@ def log_frame(
     rec.set_time(FRAME_TIMELINE, sequence=f.index)
     logged: list[tuple[str, Any]] = []
     if f.xyz is not None:
-        logged.append((LIDAR, rr.Points3D(f.xyz, radii=rr.Radius.ui_points(1.5))))
+        points = rr.Points3D(f.xyz, radii=rr.Radius.ui_points(1.2), colors=LIDAR_RGB)
+        logged.append((LIDAR, points))
     for path, depth in ((SPARSE_DEPTH, f.sparse_depth), (DENSE_DEPTH, f.dense_depth)):
         if depth is not None:
             logged.append((path, rr.DepthImage(depth, meter=DEPTH_METER)))

@@ -21,12 +21,14 @@ The entity tree (paths are the constants below)::
     rig/camera                        Transform3D: the extrinsics, p_cam = R p_lidar + t
     rig/camera/image                  Pinhole: K and the image size, so the viewer projects the
                                       points onto the images below; AnnotationContext of the
-                                      two classes (1 trail, 0 not trail) in the palette colours
+                                      two classes: 1 trail in the palette's colour, 0 not trail
+                                      transparent (the image stays readable under the mask)
     rig/camera/image/left             the left image (its recorded PNG/JPEG bytes where stored)
     rig/camera/image/sparse_depth     D_s, DepthImage (uint16, 1/256 m, 0 = none, as stored)
     rig/camera/image/dense_depth      D_d, the same
     rig/camera/image/mask             the annotation, SegmentationImage (labelled frames only)
-    rig/camera/image/prediction       ``--predictions DIR``: ``tomd predict``'s masks
+    rig/camera/image/prediction       ``--predictions DIR``: ``tomd predict``'s masks, with
+                                      their own AnnotationContext (the trail in red)
     lux/lux                           Scalars: lux at the frame time
     lux/illumination                  Scalars: 0 low, 1 medium, 2 high (the benchmark's bins)
     gnss                              view coordinates: east, north, up (metres), a local
@@ -72,9 +74,12 @@ from tomd_datasets._view_records import (
     IMU_LINEAR,
     LEFT,
     LIDAR,
+    LIDAR_RGB,
     LUX,
     MASK,
+    MASK_OPACITY,
     PREDICTION,
+    PREDICTION_RGB,
     RERUN_MIN_VERSION,
     RIG,
     SPARSE_DEPTH,
@@ -123,9 +128,12 @@ __all__ = [
     "IMU_LINEAR",
     "LEFT",
     "LIDAR",
+    "LIDAR_RGB",
     "LUX",
     "MASK",
+    "MASK_OPACITY",
     "PREDICTION",
+    "PREDICTION_RGB",
     "RERUN_MIN_VERSION",
     "RIG",
     "SPARSE_DEPTH",
@@ -197,7 +205,8 @@ def view(cfg: ViewConfig, *, progress: bool = True) -> ViewReport:
     try:
         for f, calib in frames:
             if rep.frames == 0:
-                static_entities(rr, rec, calib, calib.image_size)
+                shown = predictions is not None
+                static_entities(rr, rec, calib, calib.image_size, predictions=shown)
             enu = None if f.gnss is None else local.enu(*f.gnss)
             log_frame(rr, rec, f, prediction_for(predictions, f, calib.image_size), enu, rep)
             if enu is not None:

@@ -289,6 +289,35 @@ def test_a_converted_sequence_as_rrd_with_predictions(stored, predictions, repo_
     assert report.entities[v.PREDICTION] == len(written)
 
 
+def classes(entry: dict) -> dict[int, tuple[str, int]]:
+    """A static AnnotationContext's classes: id → (label, RGBA as 0xRRGGBBAA)."""
+    out = {}
+    for c in pa_static(entry, "AnnotationContext:context"):
+        info = c["class_description"]["info"]
+        out[info["id"]] = (info["label"], info["color"])
+    return out
+
+
+@pytest.mark.slow
+def test_the_camera_pane_leaves_not_trail_untinted(bag_rrd, repo_rrd):
+    """The mask and prediction layers tint the trail only (light, MASK_OPACITY), the rest of
+    the image untinted (class 0 fully transparent); the prediction in its own colour."""
+    from tomd_datasets.labels import TRAVERSABLE_RGB
+
+    def rgba(rgb, a=255):
+        return (rgb[0] << 24) | (rgb[1] << 16) | (rgb[2] << 8) | a
+
+    got = read_rrd(bag_rrd[0])
+    assert classes(got[v.IMAGE]) == {0: ("not trail", 0), 1: ("trail", rgba(TRAVERSABLE_RGB))}
+    assert v.PREDICTION not in got  # no predictions: no layer of its own
+    got = read_rrd(repo_rrd[0])
+    assert classes(got[v.PREDICTION]) == {0: ("not trail", 0), 1: ("trail", rgba(v.PREDICTION_RGB))}
+    for entity in (v.MASK, v.PREDICTION):
+        opacity = column(got[entity], "SegmentationImage:opacity")[0]
+        assert opacity == [pytest.approx(v.MASK_OPACITY)]
+    assert column(got[v.LIDAR], "Points3D:colors")[0] == [rgba(v.LIDAR_RGB)]  # apart from both
+
+
 @pytest.mark.slow
 def test_a_bag_without_lidar_on_the_camera_clock(world, tmp_path):
     """The bag copied without its PointCloud2 topic: a frame per left image, stamped with
