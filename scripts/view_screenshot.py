@@ -75,7 +75,8 @@ def main() -> int:
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         synth = Path(tmp) / "synth"
-        subprocess.run([*TOMD, "synth", str(synth), "--sequences", "1", "--duration", "3"], check=True)
+        synth_cmd = [*TOMD, "synth", str(synth), "--sequences", "1", "--duration", "3"]
+        subprocess.run(synth_cmd, check=True)
         bag = next((synth / "bags").glob("*.bag"))
         proc, url = _serve(bag, args.port)
         try:
