@@ -5,6 +5,7 @@ Split from :mod:`model_zoo.benchmark.train`, which re-exports :class:`DistEnv`.
 
 from __future__ import annotations
 
+import importlib
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -68,9 +69,22 @@ class DistEnv:
 
 
 def init_process_group(dist: DistEnv, device: torch.device) -> bool:
-    """Join the torchrun job; returns whether this call created the group."""
+    """Join the torchrun job; returns whether this call created the group.
+
+    ``torch._dynamo`` is imported first: ``DistributedDataParallel`` imports it
+    on construction, and on the way ``torch.distributed.nn.functional`` takes
+    the group that exists then as the default argument of ten functions. Those
+    references kept the gloo backend, and its worker threads, alive past
+    :func:`torch.distributed.destroy_process_group`; a worker that released
+    the last broadcast's tensors after the interpreter had begun to finalise
+    needed the GIL and aborted the process ("terminate called without an
+    active exception", rank 1 under CPU load). Imported before the group,
+    those defaults are ``None`` and destroying the group joins the threads.
+    """
     if not dist.distributed or tdist.is_initialized():
         return False
+    importlib.import_module("torch._dynamo")  # before the group (see above); DDP needs it anyway
+
     backend = "nccl" if device.type == "cuda" else "gloo"
     if device.type == "cuda":
         torch.cuda.set_device(device)

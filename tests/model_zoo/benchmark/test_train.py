@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 import torch
@@ -275,6 +276,63 @@ def test_ddp_code_path_world_size_one(tiny_repo, tmp_path, monkeypatch):
     assert ddp.best_step == plain.best_step
     assert (tmp_path / "ddp" / "model" / "model.safetensors").is_file()
     assert not isinstance(ddp.model, torch.nn.parallel.DistributedDataParallel)
+
+
+#: Run in a fresh interpreter (as each torchrun rank is): train under torchrun's variables
+#: for one process, then print the names of the threads still alive in this process.
+_THREADS_AFTER_TRAIN = """
+import json, sys
+from pathlib import Path
+from model_zoo.benchmark import TrainConfig, train
+cfg = json.loads(sys.argv[1])
+train(TrainConfig(**{**cfg, "out": Path(cfg["out"]), "size": tuple(cfg["size"])}))
+print(json.dumps([(t / "comm").read_text().strip() for t in Path("/proc/self/task").iterdir()]))
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux's /proc")
+def test_ddp_run_leaves_no_gloo_thread(tiny_repo, tmp_path):
+    # The cause of rank 1's SIGABRT under load: DDP's construction imports torch._dynamo,
+    # which (through torch.distributed.nn.functional's default arguments) held the live
+    # group, so destroy_process_group left the gloo backend and its worker threads running
+    # to interpreter exit; a worker releasing the last broadcast's tensors during
+    # finalisation took the GIL and aborted. Once train() returns, no gloo thread is left.
+    import os
+    import socket
+    import subprocess
+    import sys
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = {
+        **os.environ,
+        **{"RANK": "0", "WORLD_SIZE": "1", "LOCAL_RANK": "0"},
+        **{"MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port)},
+    }
+    cfg = dict(
+        model=MODEL,
+        data=str(tiny_repo),
+        out=str(tmp_path / "ddp"),
+        size=[32, 18],
+        tiny=True,
+        batch_size=4,
+        max_steps=2,
+        progress=False,
+        gain=None,
+        hflip=False,
+        device="cpu",
+        val_split="validation",
+        val_every=1,
+        val_limit=2,
+    )
+    cmd = [sys.executable, "-c", _THREADS_AFTER_TRAIN, json.dumps(cfg)]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    assert res.returncode == 0, res.stderr[-3000:]
+    threads = json.loads(res.stdout.strip().splitlines()[-1])
+    assert threads  # the main thread at least
+    assert [t for t in threads if "gloo" in t] == []
 
 
 @pytest.mark.slow
