@@ -9,8 +9,9 @@ from __future__ import annotations
 import json
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Final, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -27,10 +28,69 @@ __all__ = [
     "ExportingPredictor",
     "OnnxPredictor",
     "Predictor",
+    "RuntimeOptions",
     "TorchPredictor",
     "device_for",
     "weights_folder",
 ]
+
+
+GraphOptimization = Literal["disabled", "basic", "extended", "all"]
+GRAPH_OPTIMIZATIONS: Final = ("disabled", "basic", "extended", "all")
+
+
+@dataclass(frozen=True)
+class RuntimeOptions:
+    """The model's own cost knobs (``None``: the runtime's default).
+
+    Attributes:
+        threads: intra-op threads: ``torch.set_num_threads`` (process-wide) for torch,
+            ``intra_op_num_threads`` for ONNX Runtime.
+        spin: ONNX Runtime's intra-op threads spin-wait between ops (its default); off
+            leaves the core to the other stages while the model waits.
+        graph_optimization: ONNX Runtime's graph optimisation level.
+        channels_last: torch: the model and its image inputs in channels-last memory.
+        compile: torch: ``torch.compile`` the model (compiled on the first frame).
+    """
+
+    threads: int | None = None
+    spin: bool | None = None
+    graph_optimization: GraphOptimization = "all"
+    channels_last: bool = False
+    compile: bool = False
+
+    def validated(self) -> RuntimeOptions:
+        """Self, checked.
+
+        Raises:
+            ConfigError: naming the option.
+        """
+        if self.threads is not None and self.threads < 1:
+            raise ConfigError(f"--threads must be at least 1, got {self.threads}")
+        if self.graph_optimization not in GRAPH_OPTIMIZATIONS:
+            raise ConfigError(
+                f"graph optimisation must be one of {', '.join(GRAPH_OPTIMIZATIONS)}, "
+                f"got {self.graph_optimization!r}"
+            )
+        return self
+
+    def session_options(self) -> Any:
+        """ONNX Runtime's ``SessionOptions`` for these settings."""
+        import onnxruntime as ort  # heavy: onnxruntime, only for --backend onnx
+
+        so = ort.SessionOptions()
+        level = ort.GraphOptimizationLevel
+        so.graph_optimization_level = {
+            "disabled": level.ORT_DISABLE_ALL,
+            "basic": level.ORT_ENABLE_BASIC,
+            "extended": level.ORT_ENABLE_EXTENDED,
+            "all": level.ORT_ENABLE_ALL,
+        }[self.graph_optimization]
+        if self.threads is not None:
+            so.intra_op_num_threads = self.threads
+        if self.spin is not None:
+            so.add_session_config_entry("session.intra_op.allow_spinning", str(int(self.spin)))
+        return so
 
 
 class Predictor(ABC):
@@ -52,27 +112,45 @@ class Predictor(ABC):
 
 
 class TorchPredictor(Predictor):
-    def __init__(self, model: Any, device: torch.device, size: tuple[int, int] | None) -> None:
-        self.model = model.to(device).eval()
+    def __init__(
+        self,
+        model: Any,
+        device: torch.device,
+        size: tuple[int, int] | None,
+        options: RuntimeOptions | None = None,
+    ) -> None:
+        opts = options or RuntimeOptions()
+        if opts.threads is not None:
+            torch.set_num_threads(opts.threads)
+        self.memory_format = torch.channels_last if opts.channels_last else torch.contiguous_format
+        self.model = model.to(device, memory_format=self.memory_format).eval()
         self.device = device
         self.inputs = tuple(model.required_inputs)
         self.size = size
+        self._forward: Any = torch.compile(self.model) if opts.compile else self.model
+
+    def _tensor(self, x: Tensor) -> Tensor:
+        x = x.to(self.device)
+        return x.contiguous(memory_format=self.memory_format) if x.dim() == 4 else x
 
     def __call__(self, inputs: Mapping[str, Tensor]) -> Tensor:
         with torch.inference_mode():
-            logits: Tensor = self.model({k: inputs[k].to(self.device) for k in self.inputs})
+            logits: Tensor = self._forward({k: self._tensor(inputs[k]) for k in self.inputs})
             return logits.float().cpu()
 
 
 class OnnxPredictor(Predictor):
-    def __init__(self, path: Path, device: torch.device) -> None:
+    def __init__(
+        self, path: Path, device: torch.device, options: RuntimeOptions | None = None
+    ) -> None:
         import onnxruntime as ort  # heavy: onnxruntime, only for --backend onnx
 
         providers = ["CPUExecutionProvider"]
         if device.type == "cuda" and "CUDAExecutionProvider" in ort.get_available_providers():
             providers.insert(0, "CUDAExecutionProvider")
+        so = (options or RuntimeOptions()).session_options()
         try:
-            self.session = ort.InferenceSession(str(path), providers=providers)
+            self.session = ort.InferenceSession(str(path), so, providers=providers)
         except Exception as err:  # onnxruntime raises its own untyped errors
             raise ModelError(f"{path}: not an ONNX model ONNX Runtime can load ({err})") from err
         meta = self.session.get_inputs()
@@ -109,10 +187,13 @@ class OnnxPredictor(Predictor):
 class ExportingPredictor(Predictor):
     """A torch model run by ONNX Runtime: exported on the first call, at that call's shapes."""
 
-    def __init__(self, model: Any, path: Path, device: torch.device) -> None:
+    def __init__(
+        self, model: Any, path: Path, device: torch.device, options: RuntimeOptions | None = None
+    ) -> None:
         self.model = model
         self.path = path
         self.device = device
+        self.options = options
         self.inputs = tuple(model.required_inputs)
         self.size = None
         self._session: OnnxPredictor | None = None
@@ -121,7 +202,7 @@ class ExportingPredictor(Predictor):
         if self._session is None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             export_onnx(self.model, {k: inputs[k] for k in self.inputs}, self.path)
-            self._session = OnnxPredictor(self.path, self.device)
+            self._session = OnnxPredictor(self.path, self.device, self.options)
             self.description["providers"] = self._session.providers
         return self._session(inputs)
 

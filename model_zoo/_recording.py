@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import threading
 from collections import deque
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -171,6 +172,8 @@ class RecordingWriter:
         self.masks = 0
         self._seq = 0
         self._open = True
+        # the prepare stage takes messages while the write stage adds frames (pipelined)
+        self._lock = threading.Lock()
 
     def __enter__(self) -> RecordingWriter:
         return self
@@ -193,6 +196,10 @@ class RecordingWriter:
     # -- the source's messages ---------------------------------------------------
     def take(self, conn: Connection, time_ns: int, raw: bytes, sample: Sample | None) -> None:
         """Queue one source message; write out what no frame can still come before."""
+        with self._lock:
+            self._take(conn, time_ns, raw, sample)
+
+    def _take(self, conn: Connection, time_ns: int, raw: bytes, sample: Sample | None) -> None:
         left = sample is not None and conn.topic == self.left_topic
         stamp = sample.timestamp_ns if sample is not None and left else None
         keep = (self.start_ns is None or time_ns >= self.start_ns) and (
@@ -227,6 +234,15 @@ class RecordingWriter:
                 (``--every``): the source is written up to its image, nothing added.
             overlay: ``(H, W, 3)`` RGB, the image with the trail drawn over it.
         """
+        with self._lock:
+            self._frame(left_stamp_ns, mask, overlay)
+
+    def _frame(
+        self,
+        left_stamp_ns: int,
+        mask: npt.NDArray[np.uint8] | None,
+        overlay: npt.NDArray[np.uint8] | None,
+    ) -> None:
         anchor: _Queued | None = None
         for i, item in enumerate(self.queue):
             if item.left_stamp_ns == left_stamp_ns:
@@ -296,6 +312,10 @@ class RecordingWriter:
     # -- the end -----------------------------------------------------------------
     def close(self) -> None:
         """Write what is queued, close the file (index, footer) and give it its name."""
+        with self._lock:
+            self._close()
+
+    def _close(self) -> None:
         if not self._open:
             return
         self._open = False

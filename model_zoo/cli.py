@@ -386,13 +386,25 @@ def _predict_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         default="jpeg",
         help="the recorded overlay's compression (default jpeg)",
     )
+    p.add_argument(
+        "--no-pipeline",
+        action="store_true",
+        help="run the stages one after another (default: reading and depth for the next "
+        "frames and writing the last ones run beside the model; the same masks)",
+    )
+    p.add_argument(
+        "--threads",
+        type=int,
+        metavar="N",
+        help="the model's intra-op threads (torch or ONNX Runtime; default: theirs)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_predict)
 
 
 def _cmd_predict(args: argparse.Namespace) -> int:
     require_models_extra("tomd predict")
-    from model_zoo.predict import PredictConfig, predict  # heavy: torch
+    from model_zoo.predict import PredictConfig, RuntimeOptions, predict  # heavy: torch
 
     cfg = PredictConfig(
         sources=tuple(args.src),
@@ -412,6 +424,8 @@ def _cmd_predict(args: argparse.Namespace) -> int:
         overlay=not args.no_overlay,
         recording=args.recording,
         recording_overlay=args.recording_overlay,
+        pipeline=not args.no_pipeline,
+        runtime=RuntimeOptions(threads=args.threads),
         progress=not args.quiet,
     )
     report = predict(cfg)

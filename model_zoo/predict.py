@@ -32,8 +32,15 @@ With ``recording`` (``--recording out.mcap`` or ``out.bag``), also a copy of the
 source bag with each predicted frame's mask and overlay added beside its left
 image (:mod:`model_zoo._recording`), to open in Foxglove or rviz.
 
-Streaming: one frame is held at a time (the assembly buffers a fixed time
-window), so memory does not grow with the recording. Every mask file is
+Pipelined (the default; ``pipeline=False``, ``--no-pipeline``, runs them one
+after another): while the model runs on one frame, the next frames are read and
+their D_s, D_d and inputs made, and the outputs of the previous ones written
+(:mod:`model_zoo._predict_pipeline`); frames come out in order and the masks are
+the same bytes either way.
+
+Streaming: a bounded number of frames is held at a time (one sequentially, at most
+:data:`~model_zoo._predict_pipeline.DEPTH` ``* 2 + 3`` pipelined; the assembly buffers
+a fixed time window), so memory does not grow with the recording. Every mask file is
 written whole (to a temporary name, then renamed) and the video and the
 recording are closed on the way out, also on Ctrl-C, so what was written stays
 readable; the report then says ``"interrupted": true``.
@@ -41,26 +48,22 @@ readable; the report then says ``"interrupted": true``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-import numpy.typing as npt
 import torch
-from torch import Tensor
 from tqdm import tqdm
 
 from tomd_datasets.dataset.builder import Completion
-from tomd_datasets.dataset.plan import fit_calibration
 from tomd_datasets.errors import ConfigError, SourceError
-from tomd_datasets.frames import Frame, FrameReport, assemble_frames
-from tomd_datasets.labels import encode_mask_palette
-from tomd_datasets.rig import Calibration
+from tomd_datasets.frames import FrameReport, assemble_frames
 from tomd_datasets.sources.base import SourceSpec, discover_sources, open_source
 from tomd_datasets.sources.records import Stream
 from tomd_datasets.sources.topicmap import TopicMap
@@ -69,18 +72,14 @@ from ._predict_frames import (
     TOLERANCES,
     calibration_for,
     clock_for,
-    frame_inputs,
     span_ns,
-    timed,
 )
 from ._predict_outputs import (
     OVERLAY_ALPHA,
     OVERLAY_RGB,
-    OverlayVideo,
-    atomic_write,
-    encode_png_rgb,
     overlay_image,
 )
+from ._predict_pipeline import run_pipeline, run_sequential
 from ._predict_report import (
     LIDAR_HZ,
     REPORT_FILE,
@@ -91,10 +90,12 @@ from ._predict_report import (
     SourceSummary,
     read_report,
 )
+from ._predict_stages import Outputs, PredictFrame, Work, prepared, written
 from ._predictors import (
     ExportingPredictor,
     OnnxPredictor,
     Predictor,
+    RuntimeOptions,
     TorchPredictor,
     device_for,
     weights_folder,
@@ -116,6 +117,7 @@ __all__ = [
     "PredictFrame",
     "PredictReport",
     "Predictor",
+    "RuntimeOptions",
     "SourceSummary",
     "load_predictor",
     "overlay_image",
@@ -156,6 +158,9 @@ class PredictConfig:
         recording: write the source bag, with masks and overlays added, to this
             ``.mcap`` (ROS2) or ``.bag`` (ROS1) file; one bag source only.
         recording_overlay: the recorded overlay's compression, ``jpeg`` or ``png``.
+        pipeline: run the stages side by side (:mod:`model_zoo._predict_pipeline`);
+            ``False`` (``--no-pipeline``): one after another, in this thread.
+        runtime: the model's own settings (``--threads``; the rest for benchmarks).
         progress: show a progress bar.
     """
 
@@ -176,6 +181,8 @@ class PredictConfig:
     overlay: bool = True
     recording: Path | None = None
     recording_overlay: OverlayFormat = "jpeg"
+    pipeline: bool = True
+    runtime: RuntimeOptions = dataclasses.field(default_factory=RuntimeOptions)
     progress: bool = True
 
     def validated(self) -> PredictConfig:
@@ -200,6 +207,7 @@ class PredictConfig:
             raise ConfigError(f"--backend must be torch or onnx, got {self.backend!r}")
         if self.completion not in ("fast", "multiscale"):
             raise ConfigError(f"--completion must be fast or multiscale, got {self.completion!r}")
+        self.runtime.validated()
         if self.recording is not None:
             check_recording_path(Path(self.recording))
             if self.recording_overlay not in ("jpeg", "png"):
@@ -207,30 +215,6 @@ class PredictConfig:
                     f"--recording-overlay must be jpeg or png, got {self.recording_overlay!r}"
                 )
         return self
-
-
-@dataclass
-class PredictFrame:
-    """One predicted frame, as :func:`predict` hands it to ``on_frame``.
-
-    Attributes:
-        sequence: the source's sequence name (as ``tomd convert`` names it).
-        timestamp_ns: the frame's stamp on its clock: the LiDAR's (the dataset's
-            ``timestamp_ns``), or on the camera clock the left image's.
-        camera_timestamp_ns: the left image's stamp.
-        inputs: the model's raw inputs, ``(1, C, H, W)`` tensors (units as
-            ``model_zoo._inputs``), at the model's input size.
-        mask: ``(H, W)`` uint8, 1 traversable, at the left image's size.
-        latency_s: seconds per stage (:data:`STAGES`; ``write`` is filled in after
-            the call, once the outputs are written).
-    """
-
-    sequence: str
-    timestamp_ns: int
-    camera_timestamp_ns: int
-    inputs: dict[str, Tensor]
-    mask: npt.NDArray[np.uint8]
-    latency_s: dict[str, float]
 
 
 # -- the model -------------------------------------------------------------------------------
@@ -248,7 +232,7 @@ def _onnx_predictor(cfg: PredictConfig, dev: torch.device) -> OnnxPredictor:
         raise ConfigError(f"{path}: an ONNX file runs with --backend onnx, not torch")
     if not path.is_file():
         raise ModelError(f"{path}: no such ONNX file")
-    onnx_pred = OnnxPredictor(path, dev)
+    onnx_pred = OnnxPredictor(path, dev, cfg.runtime)
     baked = onnx_pred.size
     if cfg.size is not None and baked is not None and baked != cfg.size:
         raise ConfigError(
@@ -293,10 +277,10 @@ def load_predictor(cfg: PredictConfig, out: Path) -> Predictor:
     }
     pred: Predictor
     if cfg.backend == "onnx":
-        pred = ExportingPredictor(model, out / "model.onnx", dev)
+        pred = ExportingPredictor(model, out / "model.onnx", dev, cfg.runtime)
         description.update(backend="onnx", onnx=str(out / "model.onnx"))
     else:
-        pred = TorchPredictor(model, dev, size)
+        pred = TorchPredictor(model, dev, size, cfg.runtime)
         description.update(backend="torch", device=str(dev))
     pred.size = size
     pred.description = description
@@ -324,63 +308,53 @@ def _open_recording(
     return TeeSource(src, rec), rec
 
 
-@dataclass
-class _Outputs:
-    """Where one source's predictions go: mask files, the overlay video, the recording."""
-
-    cfg: PredictConfig
-    sequence: str
-    summary: SourceSummary
-    rec: RecordingWriter | None = None
-    video: OverlayVideo | None = None
-
-    def skip(self, frame: Frame) -> None:
-        """A frame ``--every`` leaves out: the recording still copies its messages."""
-        if self.rec is not None:
-            self.rec.frame(frame.left_timestamp_ns)
-
-    def write(self, frame: Frame, mask: npt.NDArray[np.uint8]) -> None:
-        """The mask file, the overlay video's frame and the recording's messages of ``frame``."""
-        cfg = self.cfg
-        rel = Path("masks") / self.sequence / f"{frame.timestamp_ns}.png"
-        atomic_write(cfg.out / rel, encode_png_rgb(encode_mask_palette(mask)))
-        self.summary.outputs.setdefault("masks", str(rel.parent))
-        drawn = overlay_image(frame.left, mask) if cfg.overlay or self.rec is not None else None
-        if cfg.overlay and drawn is not None:
-            if self.video is None:
-                name = Path("overlay") / f"{self.sequence}.mp4"
-                self.video = OverlayVideo(cfg.out / name, LIDAR_HZ / cfg.every)
-                self.summary.outputs["overlay"] = str(name)
-            self.video.add(drawn, frame.left_timestamp_ns)
-        if self.rec is not None:
-            self.rec.frame(frame.left_timestamp_ns, mask, drawn)
-
-
-def _predict_frame(
-    frame: Frame,
-    calib: Calibration | None,
+def _modelled(
+    work: Work,
     pred: Predictor,
-    outputs: _Outputs,
-    times: dict[str, float],
+    sequence: str,
     on_frame: Callable[[PredictFrame], None] | None,
-) -> None:
-    """Predict one frame and write its outputs; fills ``times`` (the stages after ``read``)."""
-    cfg = outputs.cfg
-    inputs = frame_inputs(frame, calib, pred.inputs, pred.size, cfg.completion, times)
+) -> Work:
+    """The model stage: the forward pass, the mask at the left image's size, ``on_frame``."""
+    if not work.predicted or work.inputs is None:
+        return work
+    frame, times = work.frame, work.times
     t0 = time.perf_counter()
-    logits = pred(inputs)
+    logits = pred(work.inputs)
     h, w = frame.left.shape[:2]
-    mask = logits_to_classes(logits, (h, w))[0].numpy().astype(np.uint8)
+    work.mask = logits_to_classes(logits, (h, w))[0].numpy().astype(np.uint8)
     times["model"] = time.perf_counter() - t0
     if on_frame is not None:
         on_frame(
             PredictFrame(
-                outputs.sequence, frame.timestamp_ns, frame.left_timestamp_ns, inputs, mask, times
+                sequence, frame.timestamp_ns, frame.left_timestamp_ns, work.inputs, work.mask, times
             )
         )
-    t1 = time.perf_counter()
-    outputs.write(frame, mask)
-    times["write"] = time.perf_counter() - t1
+    work.inputs = None  # not held while the frame waits to be written
+    return work
+
+
+def _run_stages(
+    cfg: PredictConfig,
+    works: Iterator[Work],
+    pred: Predictor,
+    outputs: Outputs,
+    report: PredictReport,
+    bar: Any,
+    on_frame: Callable[[PredictFrame], None] | None,
+) -> None:
+    """The three stages, pipelined over threads or one after another (``cfg.pipeline``)."""
+
+    def model(work: Work) -> Work:
+        return _modelled(work, pred, outputs.sequence, on_frame)
+
+    def write(work: Work) -> None:
+        written(work, outputs, report, bar)
+
+    stats = (
+        run_pipeline(works, model, write) if cfg.pipeline else run_sequential(works, model, write)
+    )
+    held = report.settings.setdefault("peak_frames_in_flight", 0)
+    report.settings["peak_frames_in_flight"] = max(held, stats.peak_in_flight)
 
 
 def _predict_source(
@@ -395,7 +369,7 @@ def _predict_source(
     summary = SourceSummary(spec.name, str(spec.paths[0]), calib_from)
     report.sources.append(summary)
     accounting = FrameReport(spec.name)
-    outputs = _Outputs(cfg, spec.name, summary)
+    outputs = Outputs(cfg, spec.name, summary)
     try:
         with ExitStack() as stack:
             src = stack.enter_context(
@@ -417,25 +391,8 @@ def _predict_source(
                 start_ns=start_ns,
                 stop_ns=stop_ns,
             )
-            for n, (frame, read_s) in enumerate(timed(frames)):
-                if n % cfg.every:
-                    outputs.skip(frame)
-                    continue
-                times = {s: 0.0 for s in STAGES}
-                times["read"] = read_s
-                if summary.frames == 0 and calib is not None:
-                    h, w = frame.left.shape[:2]
-                    calib, summary.calibration = fit_calibration(
-                        calib, calib_from, (w, h), scale=cfg.scale_calibration, where=spec.paths[0]
-                    )
-                _predict_frame(frame, calib, pred, outputs, times, on_frame)
-                for s in STAGES:
-                    report.latency_s[s].append(times[s])
-                summary.frames += 1
-                if summary.first_ns is None:
-                    summary.first_ns = frame.timestamp_ns
-                summary.last_ns = frame.timestamp_ns
-                bar.update(1)
+            works = prepared(frames, cfg, pred, (calib, calib_from), summary, spec.paths[0])
+            _run_stages(cfg, works, pred, outputs, report, bar, on_frame)
     finally:
         if outputs.video is not None:
             outputs.video.close()
@@ -504,6 +461,8 @@ def predict(
         "completion": cfg.completion,
         "size": None if predictor.size is None else list(predictor.size),
         "torch_threads": torch.get_num_threads(),
+        "pipeline": cfg.pipeline,
+        "runtime": dataclasses.asdict(cfg.runtime),
     }
     report = PredictReport(model=predictor.description, settings=settings)
     out.mkdir(parents=True, exist_ok=True)

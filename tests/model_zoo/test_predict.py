@@ -321,7 +321,8 @@ def test_every_start_end(world, torch_run, tmp_path) -> None:
     )
 
 
-def test_ctrl_c_leaves_complete_outputs(world, tmp_path) -> None:
+@pytest.mark.parametrize("pipeline", [True, False], ids=["pipelined", "sequential"])
+def test_ctrl_c_leaves_complete_outputs(world, tmp_path, pipeline) -> None:
     from model_zoo._recording import MASK_TOPIC
 
     out = tmp_path / "cut"
@@ -339,6 +340,7 @@ def test_ctrl_c_leaves_complete_outputs(world, tmp_path) -> None:
                 weights=str(world["run"]),
                 out=out,
                 recording=out / "cut.bag",
+                pipeline=pipeline,
                 progress=False,
             ),
             on_frame=stop_at_third,
@@ -358,6 +360,52 @@ def test_ctrl_c_leaves_complete_outputs(world, tmp_path) -> None:
     recorded = _read_recording(out / "cut.bag")
     assert len(recorded[MASK_TOPIC]) == 2
     assert len(recorded["/ouster/points"]) >= 3
+    assert not list(out.rglob("*.tmp"))
+    assert not list(out.rglob("*.partial"))
+
+
+def _raw_recording(path: Path) -> list[tuple[str, int, bytes]]:
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([path]) as reader:
+        return [(c.topic, t, bytes(raw)) for c, t, raw in reader.messages()]
+
+
+@pytest.mark.parametrize("every", [1, 3])
+def test_pipelined_outputs_equal_the_sequential_ones(world, tmp_path, every) -> None:
+    """Masks byte for byte, the recording message for message, frames in order, and no more
+    frames held at once than the pipeline's queues allow (20 frames, at most 7 alive)."""
+    from model_zoo._predict_pipeline import DEPTH
+
+    runs = {}
+    for pipeline in (True, False):
+        out = tmp_path / ("pipelined" if pipeline else "sequential")
+        stamps: list[int] = []
+        report = predict(
+            PredictConfig(
+                sources=(world["bag_b"],),
+                weights=str(world["run"]),
+                out=out,
+                every=every,
+                recording=out / "rec.mcap",
+                pipeline=pipeline,
+                progress=False,
+            ),
+            on_frame=lambda f, stamps=stamps: stamps.append(f.timestamp_ns),
+        )
+        masks = {p.name: p.read_bytes() for p in sorted((out / "masks").rglob("*.png"))}
+        runs[pipeline] = (report, masks, stamps, _raw_recording(out / "rec.mcap"))
+    (rp, mp, sp, recp), (rs, ms, ss, recs) = runs[True], runs[False]
+    assert len(mp) == rp.frames == rs.frames >= 20 // every
+    assert mp == ms
+    assert sp == ss == sorted(sp)
+    assert recp == recs
+    assert rp.settings["pipeline"]
+    assert not rs.settings["pipeline"]
+    assert rs.settings["peak_frames_in_flight"] == 1
+    assert 1 < rp.settings["peak_frames_in_flight"] <= 2 * DEPTH + 3
+    for a, b in zip(rp.sources, rs.sources, strict=True):  # all but the output paths
+        assert {**a.to_dict(), "outputs": None} == {**b.to_dict(), "outputs": None}
 
 
 def test_bad_input_is_one_line(world, tmp_path, capsys) -> None:

@@ -151,6 +151,20 @@ def test_camera_clock_masks_equal_the_lidar_clocks(world, rgb_weights, tmp_path,
     assert all(np.array_equal(on_lidar[t], on_camera[t]) for t in shared)
 
 
+def test_camera_clock_pipelined_masks_equal_the_sequential_ones(
+    world, rgb_weights, tmp_path
+) -> None:
+    src = _copy(world, "compressed", "mcap", tmp_path / "src")
+    got = {}
+    for pipeline in (True, False):
+        out = tmp_path / str(pipeline)
+        report, _ = _run(src, rgb_weights, out, pipeline=pipeline)
+        assert report.sources[0].accounting["clock"] == "camera"
+        got[pipeline] = {p.name: p.read_bytes() for p in sorted((out / "masks").rglob("*.png"))}
+    assert len(got[True]) == 10
+    assert got[True] == got[False]
+
+
 def test_rgb_model_on_the_camera_clock_with_a_recording(world, rgb_weights, tmp_path) -> None:
     """``--recording``: the camera-only bag copied, a mask after each of its left images."""
     from rosbags.highlevel import AnyReader
