@@ -23,11 +23,23 @@ On ROS1 bags written here (an OS1-128 sweep of 128x2048 points, ray-cast by
 frames/s is the steady rate (1 / the median frame's summed stage times); the
 report's whole-loop rate, first-frame warm-up included, is printed beside it.
 
+With ``--pipelined``, at 640x360 only: ``predict`` sequential (``pipeline=False``)
+and pipelined (the default) in the same run, for torch eager, ONNX Runtime fp32 and
+int8 (static, calibrated as ``--int8``), and the model's own cost knobs as variants
+of the pipelined run (torch: channels_last, torch.compile, 1 thread; ONNX Runtime:
+graph optimisation levels, 1 thread, intra-op spinning on and off). The rate there
+is the steady throughput: frames over the time between the model finishing frame 2
+and the last (stage times overlap, so their sum is no rate); the real-time factor
+is against the 10 Hz LiDAR; every run's mask files are compared, byte for byte, with
+the sequential run of its backend; peak memory is ``tomd predict`` (with
+``--recording``) in a fresh process, 1x and 4x as long, both ways.
+
 Usage::
 
     python benchmarks/bench_predict.py --threads 2            # the README's figures
     python benchmarks/bench_predict.py --quick                # a smoke run
     python benchmarks/bench_predict.py --int8 --json out.json
+    python benchmarks/bench_predict.py --pipelined --threads 2  # sequential vs pipelined
 """
 
 from __future__ import annotations
@@ -48,7 +60,7 @@ import torch
 import model_zoo
 from model_zoo import from_pretrained
 from model_zoo.export import export_onnx
-from model_zoo.predict import PredictConfig, predict
+from model_zoo.predict import PredictConfig, RuntimeOptions, predict
 from tomd_datasets.labels import load_mask
 from tomd_datasets.sources import OUSTER_DTYPE, Stream
 from tomd_datasets.synth.writers import BagSink
@@ -194,21 +206,25 @@ def speed(work: Path, frames: int, size: tuple[int, int], int8: bool) -> dict[st
     return res
 
 
-def memory(work: Path, frames: int, threads: int) -> list[dict[str, Any]]:
+def memory(work: Path, frames: int, threads: int, pipeline: bool = True) -> list[dict[str, Any]]:
     out = []
     for n in (frames, 4 * frames):
-        bag = write_bag(work / f"mem-{n}.bag", n, SIZES[0])
+        bag = work / f"mem-{n}.bag"
+        if not bag.exists():
+            write_bag(bag, n, SIZES[0])
+        tag = "" if pipeline else "-seq"
         argv = [
             "predict",
             str(bag),
             "--weights",
             str(work / "model"),
             "--out",
-            str(work / f"mem-out-{n}"),
+            str(work / f"mem-out-{n}{tag}"),
             "--scale-calib",
             "--recording",
-            str(work / f"mem-{n}.mcap"),
+            str(work / f"mem-{n}{tag}.mcap"),
             "--quiet",
+            *([] if pipeline else ["--no-pipeline"]),
         ]
         start = time.perf_counter()
         got = peak_rss_of_child(_CHILD, [str(threads), *argv])
@@ -216,6 +232,7 @@ def memory(work: Path, frames: int, threads: int) -> list[dict[str, Any]]:
             raise SystemExit(f"tomd predict on {bag} exited {got['rc']}")
         out.append(
             {
+                "pipeline": pipeline,
                 "frames": n,
                 "seconds": time.perf_counter() - start,
                 "bag_mib": bag.stat().st_size / 2**20,
@@ -224,6 +241,135 @@ def memory(work: Path, frames: int, threads: int) -> list[dict[str, Any]]:
             }
         )
     return out
+
+
+#: (name, backend, pipelined, runtime settings): the runs of ``--pipelined``.
+VARIANTS: tuple[tuple[str, str, bool, RuntimeOptions], ...] = (
+    ("sequential", "torch", False, RuntimeOptions()),
+    ("pipelined", "torch", True, RuntimeOptions()),
+    ("pipelined, channels_last", "torch", True, RuntimeOptions(channels_last=True)),
+    ("pipelined, 1 thread", "torch", True, RuntimeOptions(threads=1)),
+    ("pipelined, torch.compile", "torch", True, RuntimeOptions(compile=True)),
+    ("sequential", "onnx_fp32", False, RuntimeOptions()),
+    ("pipelined", "onnx_fp32", True, RuntimeOptions()),
+    ("pipelined, no spinning", "onnx_fp32", True, RuntimeOptions(spin=False)),
+    ("pipelined, 1 thread", "onnx_fp32", True, RuntimeOptions(threads=1)),
+    ("pipelined, graph basic", "onnx_fp32", True, RuntimeOptions(graph_optimization="basic")),
+    ("pipelined, graph extended", "onnx_fp32", True, RuntimeOptions(graph_optimization="extended")),
+    ("sequential", "onnx_int8", False, RuntimeOptions()),
+    ("pipelined", "onnx_int8", True, RuntimeOptions()),
+    ("pipelined, no spinning", "onnx_int8", True, RuntimeOptions(spin=False)),
+    ("pipelined, 1 thread", "onnx_int8", True, RuntimeOptions(threads=1)),
+)
+
+
+def _steady_fps(done: list[float]) -> float:
+    """Frames per second between the model finishing frame 2 (warm-up, export) and the last."""
+    k = min(2, len(done) - 2)
+    return (len(done) - 1 - k) / (done[-1] - done[k]) if len(done) > 1 + k >= 1 else 0.0
+
+
+def _variant(
+    bag: Path, out: Path, weights: str, pipeline: bool, runtime: RuntimeOptions, threads: int
+) -> dict[str, Any]:
+    done: list[float] = []
+    try:
+        report = predict(
+            PredictConfig(
+                sources=(bag,),
+                weights=weights,
+                out=out,
+                scale_calibration=True,
+                progress=False,
+                pipeline=pipeline,
+                runtime=runtime,
+                backend="torch" if not weights.endswith(".onnx") else None,
+            ),
+            on_frame=lambda _f: done.append(time.perf_counter()),
+        )
+    except Exception as err:  # a variant this machine's torch or ORT cannot run: say so
+        return {"error": f"{type(err).__name__}: {str(err).splitlines()[0][:200]}"}
+    finally:
+        torch.set_num_threads(threads)  # a 1-thread variant sets it process-wide
+    fps = _steady_fps(done)
+    return {
+        "frames": report.frames,
+        "fps": fps,
+        "loop_fps": report.fps,
+        "realtime_factor": fps / 10,
+    }
+
+
+def pipelined(work: Path, frames: int, threads: int, memory_frames: int | None) -> dict[str, Any]:
+    """``--pipelined``: the variants at 640x360, masks compared, and peak memory both ways."""
+    size = SIZES[0]
+    bag = write_bag(work / "pipe-640x360.bag", frames, size)
+    seen: list[Any] = []
+    predict(
+        PredictConfig(
+            sources=(bag,),
+            weights=str(work / "model"),
+            out=work / "pipe-inputs",
+            progress=False,
+            scale_calibration=True,
+            overlay=False,
+            pipeline=False,
+        ),
+        on_frame=seen.append,
+    )
+    fp32 = work / "pipe.onnx"
+    export_onnx(from_pretrained(work / "model"), seen[0].inputs, fp32)
+    feeds = [{k: v.numpy() for k, v in f.inputs.items()} for f in seen[: max(1, len(seen) // 2)]]
+    weights = {
+        "torch": str(work / "model"),
+        "onnx_fp32": str(fp32),
+        "onnx_int8": str(quantise(fp32, work / "pipe.int8.onnx", feeds)),
+    }
+    runs: list[dict[str, Any]] = []
+    reference: dict[str, dict[str, bytes]] = {}
+    for i, (name, backend, pipeline, runtime) in enumerate(VARIANTS):
+        out = work / f"pipe-out-{i}"
+        got = _variant(bag, out, weights[backend], pipeline, runtime, threads)
+        masks = {p.name: p.read_bytes() for p in sorted((out / "masks").rglob("*.png"))}
+        reference.setdefault(backend, masks)  # each backend's sequential run comes first
+        if "error" not in got:
+            got["masks_identical"] = masks == reference[backend]
+        runs.append({"variant": name, "backend": backend, **got})
+    for r in runs:
+        base = next(b for b in runs if b["backend"] == r["backend"])
+        if "fps" in r and base.get("fps"):
+            r["over_sequential"] = r["fps"] / base["fps"]
+    mem = []
+    if memory_frames:
+        for pipeline in (False, True):
+            mem += memory(work, memory_frames, threads, pipeline)
+    return {"size": list(size), "frames": frames, "runs": runs, "memory": mem}
+
+
+def render_pipelined(p: dict[str, Any]) -> str:
+    w, h = p["size"]
+    lines = [f"\n--pipelined: {w}x{h}, {p['frames']} frames (steady frames/s)"]
+    lines.append(
+        f"  {'backend':<10} {'variant':<26} {'fps':>6} {'RTF@10Hz':>8} {'x seq':>6} "
+        f"{'loop fps':>8}  masks"
+    )
+    for r in p["runs"]:
+        if "error" in r:
+            lines.append(f"  {r['backend']:<10} {r['variant']:<26} failed: {r['error']}")
+            continue
+        same = "identical" if r["masks_identical"] else "DIFFER"
+        lines.append(
+            f"  {r['backend']:<10} {r['variant']:<26} {r['fps']:>6.2f} "
+            f"{r['realtime_factor']:>8.2f} {r.get('over_sequential', 0):>6.2f} "
+            f"{r['loop_fps']:>8.2f}  {same}"
+        )
+    for m in p["memory"]:
+        way = "pipelined " if m["pipeline"] else "sequential"
+        lines.append(
+            f"  peak memory, {way} {m['frames']:>4} frames: VmHWM {m['vmhwm_mib']:.0f} MiB, "
+            f"peak RssAnon {m['rss_anon_peak_mib']:.0f} MiB ({m['seconds']:.0f} s)"
+        )
+    return "\n".join(lines)
 
 
 def render(result: dict[str, Any]) -> str:
@@ -277,6 +423,14 @@ def main() -> int:
     )
     p.add_argument("--int8", action="store_true", help="also ONNX Runtime static int8")
     p.add_argument("--quick", action="store_true", help="4 and 2 frames, no memory runs")
+    p.add_argument(
+        "--pipelined",
+        action="store_true",
+        help="only sequential vs pipelined at 640x360, with the cost knobs as variants",
+    )
+    p.add_argument(
+        "--pipelined-frames", type=int, default=60, help="frames of --pipelined (default 60)"
+    )
     p.add_argument("--json", type=Path, help="also write the figures here")
     p.add_argument("--work", type=Path, help="keep the bags and outputs here")
     args = p.parse_args()
@@ -290,13 +444,25 @@ def main() -> int:
         result: dict[str, Any] = {
             "model": MODEL,
             "threads": torch.get_num_threads(),
+            "cpus": os.cpu_count(),
             "load": [round(x, 2) for x in os.getloadavg()],
-            "speed": [
-                speed(work, n, size, args.int8) for n, size in zip(counts, SIZES, strict=True)
-            ],
-            "memory": [] if args.quick else memory(work, args.memory_frames, args.threads),
         }
-    text = render(result)
+        if args.pipelined:
+            frames = 6 if args.quick else args.pipelined_frames
+            mem = None if args.quick else args.memory_frames
+            result["pipelined"] = pipelined(work, frames, args.threads, mem)
+        else:
+            result["speed"] = [
+                speed(work, n, size, args.int8) for n, size in zip(counts, SIZES, strict=True)
+            ]
+            result["memory"] = [] if args.quick else memory(work, args.memory_frames, args.threads)
+    if args.pipelined:
+        text = (
+            f"tomd predict, {MODEL} (tiny, the demo's), CPU, {result['threads']} threads, "
+            f"{result['cpus']} CPUs, load at start {result['load']}"
+        ) + render_pipelined(result["pipelined"])
+    else:
+        text = render(result)
     print(text)
     if args.json:
         args.json.write_text(json.dumps(result, indent=1) + "\n")
