@@ -41,13 +41,12 @@ from tomd_datasets.sources.base import SourceSpec, check_unique_names, discover_
 from tomd_datasets.sources.topicmap import TopicMap
 
 from ._errors import SubmissionError
-from ._folders import Key, ignored, prediction_files, scored_files
+from ._folders import Key, folder_submission, ignored, prediction_files, scored_files
 from ._result import (
     DatasetIdentity,
     FrameJSON,
     IgnoredJSON,
     Result,
-    SubmissionJSON,
     build_result,
     confusion_json,
 )
@@ -190,18 +189,7 @@ def evaluate_annotations(
     ):
         frame, resolution = _score(key, *truth.frames[key], files[key])
         per_frame.append(frame)
-    submission = SubmissionJSON(
-        kind="predictions",
-        name=name or root.name,
-        weights=None,
-        inputs=None,
-        input_size=None,
-        parameters=None,
-        fusion=None,
-        input1=None,
-        input2=None,
-        path=str(root),
-    )
+    submission = folder_submission(name or root.name, root)
     result = build_result(
         _identity(ann_root, truth.frames), submission, per_frame, resolution, None
     )

@@ -15,9 +15,17 @@ from pathlib import Path
 from typing import Final
 
 from ._errors import SubmissionError
-from ._result import IgnoredJSON
+from ._result import IgnoredJSON, SubmissionJSON
 
-__all__ = ["PREDICTIONS_MANIFEST", "Key", "examples", "ignored", "prediction_files", "scored_files"]
+__all__ = [
+    "PREDICTIONS_MANIFEST",
+    "Key",
+    "examples",
+    "folder_submission",
+    "ignored",
+    "prediction_files",
+    "scored_files",
+]
 
 PREDICTIONS_MANIFEST: Final = "predictions.json"
 #: A frame: its sequence and its stamp (ns).
@@ -87,3 +95,19 @@ def ignored(what: str, names: Sequence[str], reason: str) -> list[IgnoredJSON]:
     if not names:
         return []
     return [IgnoredJSON(what=what, count=len(names), names=list(names), reason=reason)]
+
+
+def folder_submission(name: str, root: Path) -> SubmissionJSON:
+    """The ``submission`` of a result scored from a folder of masks: no model is known."""
+    return SubmissionJSON(
+        kind="predictions",
+        name=name,
+        weights=None,
+        inputs=None,
+        input_size=None,
+        parameters=None,
+        fusion=None,
+        input1=None,
+        input2=None,
+        path=str(root),
+    )

@@ -39,7 +39,14 @@ from tomd_datasets.errors import AnnotationError
 from tomd_datasets.labels import load_mask
 
 from ._errors import BenchmarkError, SubmissionError
-from ._folders import PREDICTIONS_MANIFEST, examples, ignored, prediction_files, scored_files
+from ._folders import (
+    PREDICTIONS_MANIFEST,
+    examples,
+    folder_submission,
+    ignored,
+    prediction_files,
+    scored_files,
+)
 from ._result import (
     LEVELS,
     RESULT_FORMAT,
@@ -465,18 +472,7 @@ def evaluate_predictions(
     what = f"split {split!r} of {config!r}"
     files, extra = scored_files(root, found, wanted, what)
     per_frame, resolution = _score_files(frames, files, progress)
-    submission = SubmissionJSON(
-        kind="predictions",
-        name=name or manifest_name or root.name,
-        weights=None,
-        inputs=None,
-        input_size=None,
-        parameters=None,
-        fusion=None,
-        input1=None,
-        input2=None,
-        path=str(root),
-    )
+    submission = folder_submission(name or manifest_name or root.name, root)
     result = build_result(identity, submission, per_frame, resolution, None)
     if extra:
         result["ignored"] = ignored("predictions", extra, f"frames not in {what}")
