@@ -185,6 +185,15 @@ class PredictConfig:
     runtime: RuntimeOptions = dataclasses.field(default_factory=RuntimeOptions)
     progress: bool = True
 
+    def model_runtime(self) -> RuntimeOptions:
+        """The model's settings as run: pipelined, ONNX Runtime's intra-op threads do not
+        spin unless ``runtime.spin`` says so (spinning, they take the core the reading
+        stage needs: 1.18x fp32 and 1.34x int8 frames/s without it at 640x360 on 2 cores,
+        masks identical; ``benchmarks/results/bench_predict_pipelined.json``)."""
+        if self.pipeline and self.runtime.spin is None:
+            return dataclasses.replace(self.runtime, spin=False)
+        return self.runtime
+
     def validated(self) -> PredictConfig:
         """Self, after checking the options that do not need the files.
 
@@ -232,7 +241,7 @@ def _onnx_predictor(cfg: PredictConfig, dev: torch.device) -> OnnxPredictor:
         raise ConfigError(f"{path}: an ONNX file runs with --backend onnx, not torch")
     if not path.is_file():
         raise ModelError(f"{path}: no such ONNX file")
-    onnx_pred = OnnxPredictor(path, dev, cfg.runtime)
+    onnx_pred = OnnxPredictor(path, dev, cfg.model_runtime())
     baked = onnx_pred.size
     if cfg.size is not None and baked is not None and baked != cfg.size:
         raise ConfigError(
@@ -277,7 +286,7 @@ def load_predictor(cfg: PredictConfig, out: Path) -> Predictor:
     }
     pred: Predictor
     if cfg.backend == "onnx":
-        pred = ExportingPredictor(model, out / "model.onnx", dev, cfg.runtime)
+        pred = ExportingPredictor(model, out / "model.onnx", dev, cfg.model_runtime())
         description.update(backend="onnx", onnx=str(out / "model.onnx"))
     else:
         pred = TorchPredictor(model, dev, size, cfg.runtime)
@@ -462,7 +471,7 @@ def predict(
         "size": None if predictor.size is None else list(predictor.size),
         "torch_threads": torch.get_num_threads(),
         "pipeline": cfg.pipeline,
-        "runtime": dataclasses.asdict(cfg.runtime),
+        "runtime": dataclasses.asdict(cfg.model_runtime()),
     }
     report = PredictReport(model=predictor.description, settings=settings)
     out.mkdir(parents=True, exist_ok=True)

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from model_zoo._predictors import RuntimeOptions
 from model_zoo.predict import (
     OVERLAY_ALPHA,
     STAGES,
@@ -18,6 +19,27 @@ from model_zoo.predict import (
     read_report,
 )
 from tomd_datasets.errors import ConfigError
+
+
+@pytest.mark.parametrize(
+    ("pipeline", "spin", "runs"), [(True, None, False), (False, None, None), (True, True, True)]
+)
+def test_pipelined_onnx_runtime_does_not_spin_unless_told(
+    pipeline: bool, spin: bool | None, runs: bool | None, tmp_path: Path
+) -> None:
+    cfg = PredictConfig(
+        sources=("x.bag",),
+        weights="w",
+        out=tmp_path,
+        pipeline=pipeline,
+        runtime=RuntimeOptions(spin=spin),
+    )
+    assert cfg.model_runtime().spin is runs
+    so = cfg.model_runtime().session_options()
+    entry = (
+        so.get_session_config_entry("session.intra_op.allow_spinning") if runs is not None else ""
+    )
+    assert entry == {True: "1", False: "0", None: ""}[runs]
 
 
 @pytest.mark.parametrize(
