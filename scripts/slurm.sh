@@ -14,16 +14,10 @@ done
 if [ "$missing" -eq 0 ]; then
   exit 0
 fi
-if ! command -v apt-get >/dev/null; then
-  echo "scripts/slurm.sh: no apt-get here; install Slurm (slurmctld, slurmd, the client" \
-    "commands) and munged, or the Slurm test fails" >&2
-  exit 1
-fi
-SUDO=""
-if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
-echo "installing slurm-wlm and munge (apt-get) for the Slurm test"
-$SUDO env DEBIAN_FRONTEND=noninteractive apt-get update -qq
-$SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq slurm-wlm munge >/dev/null
+# shellcheck source=scripts/_apt.sh
+. "$(dirname "$0")/_apt.sh"
+apt_install scripts/slurm.sh "Slurm (slurmctld, slurmd, the client commands) and munged, \
+or the Slurm test fails" slurm-wlm munge
 # where the packages' scripts started their services (a machine with an init system),
 # stop them: the test's daemons use their own key, sockets, ports and state folders
 for svc in slurmctld slurmd munge; do
